@@ -1,0 +1,64 @@
+# make run    install what is missing, then run the main study (for now: Fig. 2)
+# make test   install what is missing, then run the tests, serial and under mpirun -n 2
+# make bench  benchmarks, printing their figures
+# make figures  the plots of docs/results.md
+#
+# Everything runs on Debian's /usr/bin/python3 through a venv that sees Debian's packages
+# (dolfinx, PETSc, SLEPc, MPI come from apt, never from pip).
+
+SHELL := /bin/bash
+SYSTEM_PYTHON := /usr/bin/python3
+VENV := .venv
+PYTHON := $(VENV)/bin/python
+MPIRUN := mpirun --allow-run-as-root --oversubscribe
+DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-real python3-mpi4py \
+	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-venv python3-pip \
+	python3-setuptools python3-wheel openmpi-bin
+INSTALLED := $(VENV)/.installed
+OUT := results
+
+.PHONY: run test test-serial test-mpi bench figures deps clean
+.DEFAULT_GOAL := run
+
+deps:
+	@missing=""; for package in $(DEBIAN_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$package 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$package"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  if [ "$$(id -u)" -ne 0 ]; then sudo=sudo; else sudo=; fi; \
+	  $$sudo apt-get update && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y --no-install-recommends $$missing; \
+	fi
+
+$(INSTALLED): pyproject.toml | deps
+	@[ -x $(PYTHON) ] || { echo "creating $(VENV) from $(SYSTEM_PYTHON) (with Debian's packages)"; \
+	  $(SYSTEM_PYTHON) -m venv --system-site-packages $(VENV); }
+	@echo "installing granular-bif into $(VENV) (editable)"
+	@$(PYTHON) -m pip install --quiet --no-build-isolation --no-deps --no-index -e .
+	@touch $@
+
+run: deps $(INSTALLED)
+	$(PYTHON) -m studies.fig2 --out $(OUT)/fig2
+	@echo "Fig. 2 study: $(OUT)/fig2/fig2.png (plot) and $(OUT)/fig2/fig2.json (data)"
+
+test: test-serial test-mpi
+
+test-serial: deps $(INSTALLED)
+	$(PYTHON) -m pytest -p no:cacheprovider --color=no tests
+
+# Collective tests on two ranks; rank 1 runs the same tests silently (any failure still fails the run).
+test-mpi: deps $(INSTALLED)
+	$(MPIRUN) -n 2 bash -c 'if [ "$$OMPI_COMM_WORLD_RANK" = 0 ]; then exec $(PYTHON) -m pytest -p no:cacheprovider --color=no -m mpi tests; \
+	  else exec $(PYTHON) -m pytest -p no:cacheprovider --color=no -q -m mpi tests > /dev/null; fi'
+
+bench: deps $(INSTALLED)
+	$(PYTHON) -m studies.bench_homogeneous
+
+# The plots shown in docs/results.md.
+figures: deps $(INSTALLED)
+	$(PYTHON) -m studies.fig1 --out docs/figures
+	$(PYTHON) -m studies.fig2 --out docs/figures
+	rm -f docs/figures/*.json
+
+clean:
+	rm -rf $(VENV) $(OUT) *.egg-info

@@ -1,0 +1,1 @@
+"""Generic continuation and bifurcation engine; knows nothing of granular gases."""

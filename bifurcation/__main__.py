@@ -1,0 +1,5 @@
+import sys
+
+from bifurcation.cli import main
+
+sys.exit(main())

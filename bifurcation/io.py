@@ -1,0 +1,64 @@
+"""Output that is safe under MPI: rank 0 writes, every write is atomic, JSON is strict."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+__all__ = ["world", "is_root", "to_jsonable", "dumps", "write_atomic", "write_json"]
+
+
+def world():
+    """MPI.COMM_WORLD, or None where mpi4py is not installed (serial use)."""
+    try:
+        from mpi4py import MPI
+    except ImportError:
+        return None
+    return MPI.COMM_WORLD
+
+
+def is_root() -> bool:
+    comm = world()
+    return comm is None or comm.rank == 0
+
+
+def to_jsonable(value):
+    """Plain Python data from numpy scalars and arrays; NaN or infinity is an error, not a null."""
+    if isinstance(value, dict):
+        return {str(key): to_jsonable(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(item) for item in value]
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return to_jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"refusing to write a non-finite number ({value}) as a result")
+    return value
+
+
+def dumps(data, indent: int | None = None) -> str:
+    return json.dumps(to_jsonable(data), indent=indent, allow_nan=False)
+
+
+def write_atomic(path: Path | str, write: Callable[[Path], None]) -> Path:
+    """Call write(temporary path) and move the result onto path, so readers never see half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(handle)
+    try:
+        write(Path(temporary))
+        os.chmod(temporary, 0o644)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json(path: Path | str, data) -> Path:
+    """Write data as indented JSON, atomically."""
+    text = dumps(data, indent=1) + "\n"
+    return write_atomic(path, lambda temporary: temporary.write_text(text))

@@ -1,0 +1,1 @@
+"""The granular monolayer model: parameters, closures, homogeneous states."""

@@ -1,0 +1,213 @@
+"""Constitutive closures of the quasi-2D model, written once in eps = zeta - 1.
+
+Every function here takes eps = zeta - 1 = n_c/n - 1 (never zeta itself: inside a cluster
+eps reaches 1e-30 and 1 + eps == 1 in floating point) and works unchanged on floats, numpy
+arrays (real or complex, for complex-step derivatives) and UFL expressions.
+
+The singular factors are never formed separately: lambda ~ eps/2 and T ~ eps near close
+packing, so ratios such as T/lambda are written as eps-free expressions and products such
+as T^(3/2)/lambda as (T/lambda) * sqrt(T). That keeps every closure finite and correctly
+rounded down to eps = 1e-300, where T^(3/2) alone would underflow.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = [
+    "N_C",
+    "A2",
+    "C1",
+    "C2",
+    "Coefficients",
+    "number_density",
+    "number_density_slope",
+    "mean_free_path",
+    "temperature",
+    "temperature_slope",
+    "pressure",
+    "vertical_fraction",
+    "bouncing_energy",
+    "conductivity",
+    "sqrt_vertical_energy",
+    "heat_rates",
+    "source",
+    "flux_coefficient",
+]
+
+N_C = 2.0 / math.sqrt(3.0)  # hexagonal close packing, per d^2
+A2 = 1.0 - math.sqrt(3.0 / 8.0)
+C1, C2 = 3.8, 4.45  # single-particle bouncing energy fit
+_SQRT8_NC = math.sqrt(8.0) * N_C
+
+
+def _sqrt(*values):
+    """sqrt of UFL when any value is a UFL expression, numpy's otherwise."""
+    ufl = sys.modules.get("ufl")
+    if ufl is not None and any(isinstance(v, ufl.core.expr.Expr) for v in values):
+        return ufl.sqrt
+    import numpy
+
+    return numpy.sqrt
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """The constants of the closures at one plate acceleration.
+
+    Fields may be floats, numpy arrays (broadcast against eps) or UFL expressions, e.g.
+    built from a fem.Constant Gamma so that continuation in Gamma needs no recompilation.
+    """
+
+    bbar: Any
+    c: Any
+    R: Any
+    sigma: Any
+    a1: Any
+    mu0: Any
+    delta: Any  # exponent of T_v = (1 - 1/zeta)^delta E_v
+    sqrt_Eg: Any  # sqrt of the single-particle bouncing energy E_g(Gamma)
+
+    @classmethod
+    def from_parameters(cls, params, gamma=None) -> "Coefficients":
+        """Coefficients of `params` at `gamma` (default params.gamma; array or UFL allowed)."""
+        gamma = params.gamma if gamma is None else gamma
+        energy = bouncing_energy(gamma, params.gamma1, params.alpha)
+        return cls(
+            bbar=params.bbar,
+            c=params.c,
+            R=params.R,
+            sigma=params.sigma,
+            a1=params.a1,
+            mu0=params.gradient_flux_coefficient,
+            delta=params.delta0 / gamma**2,
+            sqrt_Eg=_sqrt(energy)(energy),
+        )
+
+
+def bouncing_energy(gamma, gamma1, alpha):
+    """E_g(Gamma) = c1 Gamma (Gamma - Gamma_1) / (1 - alpha + c2 (1 - alpha)^2), in g^2/omega^2."""
+    return C1 * gamma * (gamma - gamma1) / ((1 - alpha) + C2 * (1 - alpha) ** 2)
+
+
+def number_density(eps):
+    """n = n_c / zeta, per d^2."""
+    return N_C / (1 + eps)
+
+
+def number_density_slope(eps):
+    """dn/dzeta."""
+    return -N_C / (1 + eps) ** 2
+
+
+def _mean_free_path_per_eps(eps):
+    return (1 + eps) / (_SQRT8_NC * (1 + eps - A2))
+
+
+def mean_free_path(eps):
+    """lambda = zeta (zeta - 1) / (sqrt(8) n_c (zeta - a2)), in d; tends to eps/2."""
+    return eps * _mean_free_path_per_eps(eps)
+
+
+def _temperature_per_eps(eps):
+    return (1 + eps) / (N_C * (2 + eps))
+
+
+def temperature(eps, P):
+    """T(zeta; P) = P zeta (zeta - 1) / (n_c (zeta + 1)): the temperature at pressure P."""
+    return P * eps * _temperature_per_eps(eps)
+
+
+def temperature_slope(eps, P):
+    """dT/dzeta at fixed P."""
+    return P * (2 + 4 * eps + eps**2) / (N_C * (2 + eps) ** 2)
+
+
+def pressure(eps, T):
+    """Equation of state p = n T (zeta + 1) / (zeta - 1)."""
+    return number_density(eps) * T * (2 + eps) / eps
+
+
+def vertical_fraction(eps, delta):
+    """T_v / E_v = (1 - 1/zeta)^delta."""
+    return eps**delta / (1 + eps) ** delta
+
+
+class _Kinetics:
+    """T and the collision-rate factors at (eps, P), each formed without its singular parts."""
+
+    def __init__(self, eps, P):
+        sqrt = _sqrt(eps, P)
+        lambda_per_eps = _mean_free_path_per_eps(eps)
+        self.T_per_eps = P * _temperature_per_eps(eps)
+        self.sqrt_eps = sqrt(eps)
+        self.T = self.T_per_eps * eps
+        self.sqrt_T = sqrt(self.T_per_eps) * self.sqrt_eps
+        self.T_over_lambda = self.T_per_eps / lambda_per_eps
+        # sqrt(T)/lambda ~ eps^(-1/2), and the same times sqrt(eps), which stays O(1)
+        self.sqrt_T_over_lambda_sqrt_eps = sqrt(self.T_per_eps) / lambda_per_eps
+        self.sqrt_T_over_lambda = self.sqrt_T_over_lambda_sqrt_eps / self.sqrt_eps
+
+
+def conductivity(eps, P, k: Coefficients):
+    """kappa = sigma n (a1 lambda + 1)^2 sqrt(T) / lambda."""
+    kin = _Kinetics(eps, P)
+    return k.sigma * number_density(eps) * (k.a1 * mean_free_path(eps) + 1) ** 2 * kin.sqrt_T_over_lambda
+
+
+def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics):
+    """s = sqrt(E_v) and d = sqrt(E_g) - s from Eq. (4), each without cancellation.
+
+    Eq. (4) is a s^2 + bbar s - q = 0 with a = c theta sqrt(T)/lambda, q = bbar sqrt(E_g) + c T^(3/2)/lambda.
+    In d it reads a d^2 - (2 a sqrt(E_g) + bbar) d + c sqrt(T)/lambda (theta E_g - T) = 0, whose
+    discriminant is again bbar^2 + 4 a q: both roots come from sums of positive terms, except
+    theta E_g - T, which is the physics (d = 0 exactly where T = theta E_g).
+    theta sqrt(T)/lambda is assembled as eps^(delta - 1/2) so that neither theta nor 1/lambda is formed alone.
+    """
+    theta_over_sqrt_eps = eps ** (k.delta - 0.5) / (1 + eps) ** k.delta
+    a = k.c * theta_over_sqrt_eps * kin.sqrt_T_over_lambda_sqrt_eps
+    q = k.bbar * k.sqrt_Eg + k.c * kin.T_over_lambda * kin.sqrt_T
+    root = _sqrt(a, q)(k.bbar**2 + 4 * a * q)
+    s = 2 * q / (k.bbar + root)
+    excess_over_sqrt_eps = theta_over_sqrt_eps * k.sqrt_Eg**2 - kin.T_per_eps * kin.sqrt_eps  # (theta E_g - T)/sqrt(eps)
+    d = 2 * k.c * kin.sqrt_T_over_lambda_sqrt_eps * excess_over_sqrt_eps / (2 * a * k.sqrt_Eg + k.bbar + root)
+    return s, d
+
+
+def sqrt_vertical_energy(eps, P, k: Coefficients):
+    """s = sqrt(E_v), the positive root of Eq. (4) in its cancellation-free form."""
+    return _vertical_balance(eps, P, k, _Kinetics(eps, P))[0]
+
+
+def heat_rates(eps, P, k: Coefficients):
+    """(gain, loss) of the horizontal temperature per particle, Eq. (5) without conduction.
+
+    gain = bbar (sqrt(E_g) - sqrt(E_v)), the plate's net input, which by Eq. (4) is the net
+    transfer c sqrt(T) (T_v - T)/lambda from the vertical degree of freedom;
+    loss = R T^(3/2)/lambda + bbar T / sqrt(E_v) (inelastic collisions and plate friction).
+    Neither contains the collision rate c sqrt(T)/lambda times T or T_v separately: near close
+    packing those are huge and nearly equal, and their difference would be round-off.
+    """
+    kin = _Kinetics(eps, P)
+    s, d = _vertical_balance(eps, P, k, kin)
+    gain = k.bbar * d
+    loss = k.R * kin.T_over_lambda * kin.sqrt_T + k.bbar * kin.T / s
+    return gain, loss
+
+
+def source(eps, P, k: Coefficients):
+    """Phi(zeta; P) = n [R T^(3/2)/lambda + bbar (T/s + s - sqrt(E_g))], right side of div(F grad zeta) = Phi."""
+    gain, loss = heat_rates(eps, P, k)
+    return number_density(eps) * (loss - gain)
+
+
+def flux_coefficient(eps, P, k: Coefficients):
+    """F(zeta; P) = kappa dT/dzeta (+ mu dn/dzeta with the density-gradient flux); F grad zeta is minus the heat flux."""
+    F = conductivity(eps, P, k) * temperature_slope(eps, P)
+    if isinstance(k.mu0, (int, float)) and k.mu0 == 0:
+        return F
+    kin = _Kinetics(eps, P)
+    mu = k.mu0 * (mean_free_path(eps) + 1) ** 2 * kin.T_over_lambda * kin.sqrt_T
+    return F + mu * number_density_slope(eps)

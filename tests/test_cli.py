@@ -1,0 +1,86 @@
+"""The command line as a user meets it: subprocesses, exit codes, stdout and stderr."""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import run_env
+from forms.homogeneous import homogeneous_state
+from forms.parameters import preset
+
+KEYS = {"f", "gamma", "p", "T_h", "E_v", "T_v", "residual"}
+
+
+def granular_bif(*args, mpi_ranks=None):
+    command = [str(Path(sys.executable).parent / "granular-bif"), *args]
+    if mpi_ranks:
+        command = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", str(mpi_ranks), *command]
+    return subprocess.run(command, capture_output=True, text=True, env=run_env(), timeout=120)
+
+
+def test_homogeneous_json_matches_the_library():
+    run = granular_bif("homogeneous", "--preset", "fig2", "--f", "0.7", "--gamma", "1.1", "--json")
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.strip().splitlines()
+    assert len(lines) == 1
+    data = json.loads(lines[0])
+    assert KEYS <= set(data)
+    state = homogeneous_state(preset("fig2", gamma=1.1), 0.7)
+    for key in ("p", "T_h", "E_v", "T_v"):
+        assert data[key] == pytest.approx(float(getattr(state, key)), rel=1e-15)
+    assert data["residual"] < 1e-12
+    assert data["f"] == 0.7 and data["gamma"] == 1.1
+
+
+def test_human_summary_and_module_entry_point():
+    run = subprocess.run([sys.executable, "-m", "bifurcation", "homogeneous", "--f", "0.9"],
+                         capture_output=True, text=True, env=run_env(), timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert "pressure p" in run.stdout and "negative" in run.stdout  # f = 0.9 is past the maximum at Gamma = 0.9
+
+
+def test_out_writes_the_same_json(tmp_path):
+    run = granular_bif("homogeneous", "--f", "0.3", "--json", "--out", str(tmp_path / "result"))
+    assert run.returncode == 0, run.stderr
+    written = json.loads((tmp_path / "result" / "homogeneous.json").read_text())
+    printed = json.loads(run.stdout)
+    assert written["p"] == printed["p"] and KEYS <= set(written)
+    assert [p.name for p in (tmp_path / "result").iterdir()] == ["homogeneous.json"]  # no temporary left
+
+
+@pytest.mark.parametrize(
+    "args, option",
+    [(["--f", "1.2"], "--f"), (["--gamma", "0.5"], "--gamma"), (["--R", "-1"], "--R"),
+     (["--preset", "nope"], "--preset"), (["--f", "abc"], "--f"), (["--gamma", "0.7", "--gamma1", "0.8"], "--gamma"),
+     (["--sigma", "0"], "--sigma"), (["--c", "inf"], "--c"), (["--f", "0"], "--f")],
+)
+def test_bad_input_exits_2_with_one_line(args, option):
+    run = granular_bif("homogeneous", *args)
+    assert run.returncode == 2
+    assert run.stdout == ""
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, run.stderr
+    assert option in lines[0] and "Traceback" not in run.stderr
+    assert "allowed" in lines[0] or "choose from" in lines[0]
+
+
+def test_unknown_subcommand_and_no_subcommand():
+    for args in (["nope"], []):
+        run = granular_bif(*args)
+        assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="needs mpirun")
+def test_under_mpirun_only_rank_0_prints():
+    serial = json.loads(granular_bif("homogeneous", "--f", "0.6", "--json").stdout)
+    run = granular_bif("homogeneous", "--f", "0.6", "--json", mpi_ranks=2)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.strip().splitlines()
+    assert len(lines) == 1
+    assert json.loads(lines[0])["p"] == serial["p"]
+    bad = granular_bif("homogeneous", "--f", "2", mpi_ranks=2)
+    assert bad.returncode == 2
+    assert len([line for line in bad.stderr.splitlines() if "granular-bif: error" in line]) == 1

@@ -1,0 +1,44 @@
+"""The study scripts, run shortened as CI runs them, each checked on the number it is about."""
+import json
+
+import numpy as np
+import pytest
+
+from studies import fig1, fig2
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _outputs(tmp_path, name):
+    data = json.loads((tmp_path / f"{name}.json").read_text())
+    assert (tmp_path / f"{name}.png").read_bytes()[:8] == PNG_SIGNATURE
+    return data
+
+
+def test_fig1_temperatures_and_pressure(tmp_path):
+    fig1.main(["--out", str(tmp_path), "--quick"])
+    data = _outputs(tmp_path, "fig1")
+    assert data["max_residual"] < 1e-12
+    ratio = np.asarray(data["E_v_over_T_h"])
+    assert ratio[0] > 10 * ratio[-1]  # the vertical energy dominates at weak driving
+    # T_v/T_h decreases towards 1 + R/c from above as Gamma grows (Eq. 6).
+    far = np.asarray(data["far_T_v_over_T_h"])
+    limit = data["large_gamma_limit_T_v_over_T_h"]
+    assert np.all(np.diff(far) < 0) and np.all(far > limit) and far[-1] - limit < 1e-3
+    # "For large Gamma the pressure increases linearly with Gamma."
+    assert data["pressure_exponent_in_linear_range"] == pytest.approx(1.0, abs=0.05)
+
+
+def test_fig2_negative_compressibility(tmp_path):
+    fig2.main(["--out", str(tmp_path), "--quick"])
+    data = _outputs(tmp_path, "fig2")
+    assert data["max_residual"] < 1e-12
+    assert data["slope_vs_finite_difference"] < 1e-6
+    f, p = np.asarray(data["f"]), np.asarray(data["p"])
+    peak = data["p_max"]
+    # The located maximum is the sampled one, refined: within one sample spacing and above all samples.
+    i = np.argmax(p)
+    assert f[i - 1] < peak["f"] < f[i + 1] and peak["p"] >= p.max()
+    (interval,) = data["negative_compressibility"]
+    assert interval["f_start"] == peak["f"]
+    assert np.all(np.asarray(data["dp_df"])[f > peak["f"]] < 0)
