@@ -16,6 +16,8 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+import numpy
+
 __all__ = [
     "N_C",
     "A2",
@@ -48,8 +50,6 @@ def _sqrt(*values):
     ufl = sys.modules.get("ufl")
     if ufl is not None and any(isinstance(v, ufl.core.expr.Expr) for v in values):
         return ufl.sqrt
-    import numpy
-
     return numpy.sqrt
 
 

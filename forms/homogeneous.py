@@ -8,11 +8,13 @@ f and Gamma by a bracketed Newton iteration in ln P:
   T_v = T and the heat balance is a pure loss, while as P -> 0 it is a pure gain;
 * derivatives are complex-step derivatives of the very closures that define Phi, so they
   are exact to round-off and nothing is typed twice;
-* the iteration stops when the Newton step in ln P falls below a few ulps, i.e. at
-  relative accuracy ~1e-15 in P.
+* the iteration stops when the Newton step in ln P, or the bracket, falls below 8 ulps,
+  and keeps the better end of the bracket: against a 250-digit solution of the paper's
+  equations P is good to 4e-14 relative over the whole valid range.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,48 +81,53 @@ def _imbalance(eps, P, k):
 
 
 def _solve_pressure(eps, k, f, gamma):
+    """P at each point of the flat arrays eps, f, gamma (k's arrays of the same length)."""
     # T = theta E_g is the exact upper bracket (see the module docstring); x = ln(P / P_upper).
     upper = cl.vertical_fraction(eps, k.delta) * k.sqrt_Eg**2 / cl.temperature(eps, 1.0)
 
-    def value_and_slope(x):
-        r = _imbalance(eps, upper * np.exp(x) * (1 + 1j * _COMPLEX_STEP), k)
+    def value_and_slope(x, points):
+        here = dataclasses.replace(k, delta=k.delta[points], sqrt_Eg=k.sqrt_Eg[points])
+        r = _imbalance(eps[points], upper[points] * np.exp(x) * (1 + 1j * _COMPLEX_STEP), here)
         return r.real, r.imag / _COMPLEX_STEP
 
     hi = np.zeros(eps.shape)
     lo = np.full(eps.shape, -1.0)
-    width = 1.0
-    while True:
-        r_lo, _ = value_and_slope(lo)
-        if not (r_lo >= 0).any():
-            break
-        if width > 2048:
-            _fail(r_lo >= 0, f, gamma, "no lower bracket for the pressure")
-        width *= 2
-        lo = np.where(r_lo >= 0, lo - width, lo)
+    pending = np.arange(eps.size)  # points whose lower bracket is not yet below the root
+    while pending.size:
+        r_lo, _ = value_and_slope(lo[pending], pending)
+        pending = pending[r_lo >= 0]
+        hi[pending] = lo[pending]
+        lo[pending] *= 2
+        if pending.size and lo[pending[0]] < -4096:
+            _fail(pending, f, gamma, "no lower bracket for the pressure")
 
     x = hi.copy()
-    converged = np.zeros(eps.shape, dtype=bool)
+    r_lo, r_hi = np.full(eps.shape, -1.0), np.ones(eps.shape)  # imbalance at the bracket ends
+    active = np.arange(eps.size)  # Newton steps only where not yet converged
     for _ in range(_MAX_ITERATIONS):
-        r, slope = value_and_slope(x)
-        lo = np.where(r < 0, x, lo)
-        hi = np.where(r > 0, x, hi)
+        xa = x[active]
+        r, slope = value_and_slope(xa, active)
+        below, above = r < 0, r > 0
+        lo_a, r_lo_a = np.where(below, xa, lo[active]), np.where(below, r, r_lo[active])
+        hi_a, r_hi_a = np.where(above, xa, hi[active]), np.where(above, r, r_hi[active])
         with np.errstate(divide="ignore", invalid="ignore"):
-            newton = x - r / slope
-        inside = np.isfinite(newton) & (newton > lo) & (newton < hi)
-        x_new = np.where(r == 0, x, np.where(inside, newton, 0.5 * (lo + hi)))
-        converged |= np.abs(x_new - x) <= 8 * np.spacing(np.maximum(1.0, np.abs(x)))
-        converged |= (hi - lo) <= 8 * np.spacing(np.maximum(1.0, np.abs(x)))
-        x = np.where(converged, x, x_new)
-        if converged.all():
+            newton = xa - r / slope
+        inside = np.isfinite(newton) & (newton >= lo_a) & (newton <= hi_a)
+        ulps = 8 * np.spacing(np.maximum(1.0, np.abs(xa)))
+        converged = (r == 0) | (inside & (np.abs(newton - xa) <= ulps)) | (hi_a - lo_a <= ulps)
+        # A converged point keeps the better end of its bracket, not the last bisection point.
+        best = np.where(r == 0, xa, np.where(np.abs(r_lo_a) < np.abs(r_hi_a), lo_a, hi_a))
+        x[active] = np.where(converged, best, np.where(inside, newton, 0.5 * (lo_a + hi_a)))
+        lo[active], hi[active], r_lo[active], r_hi[active] = lo_a, hi_a, r_lo_a, r_hi_a
+        active = active[~converged]
+        if not active.size:
             return upper * np.exp(x)
-    _fail(~converged, f, gamma, f"pressure not converged in {_MAX_ITERATIONS} iterations")
+    _fail(active, f, gamma, f"pressure not converged in {_MAX_ITERATIONS} iterations")
 
 
-def _fail(mask, f, gamma, what):
-    index = np.argwhere(mask)[0]
-    raise ConvergenceError(
-        f"homogeneous state: {what} at f = {f[tuple(index)]!r}, gamma = {gamma[tuple(index)]!r}"
-    )
+def _fail(points, f, gamma, what):
+    first = points[0]
+    raise ConvergenceError(f"homogeneous state: {what} at f = {f[first]!r}, gamma = {gamma[first]!r}")
 
 
 def balance_residuals(eps, T, E_v, k):
@@ -146,7 +153,8 @@ def homogeneous_state(params: ModelParameters, f, gamma=None) -> HomogeneousStat
     pressure iteration fails (it names the (f, gamma) where it stopped).
     """
     f, gamma, eps, k = _inputs(params, f, gamma)
-    P = _solve_pressure(eps, k, f, gamma)
+    flat = cl.Coefficients.from_parameters(params, gamma.ravel())
+    P = _solve_pressure(eps.ravel(), flat, f.ravel(), gamma.ravel()).reshape(eps.shape)
     T = cl.temperature(eps, P)
     E_v = cl.sqrt_vertical_energy(eps, P, k) ** 2
     T_v = cl.vertical_fraction(eps, k.delta) * E_v

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
+import numpy as np
+
 from bifurcation.errors import InputError
 
 __all__ = [
@@ -119,8 +121,6 @@ ALLOWED_RANGES["f"] = "0 < f < 1"
 
 def check_filling_fraction(f) -> None:
     """Raise ParameterError unless every f satisfies 0 < f < 1."""
-    import numpy as np
-
     values = np.asarray(f, dtype=float)
     bad = ~((values > 0) & (values < 1))
     if bad.any():

@@ -10,7 +10,15 @@ from pathlib import Path
 from bifurcation import io
 
 
-def parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
+def run_study(name: str, doc: str, compute, plot, quick_points: int, points: int, argv=None) -> dict:
+    """Command line of a study: compute(points=...) the data, plot(data) it, save both; returns the data."""
+    args = _parse_arguments(name, doc, argv)
+    data = compute(points=quick_points if args.quick else points)
+    save(args.out, name, data, plot(data))
+    return data
+
+
+def _parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog=f"python3 -m studies.{name}", description=doc.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("results") / name, help=f"output folder (default results/{name})")
     parser.add_argument("--quick", action="store_true", default=bool(os.environ.get("CI")),

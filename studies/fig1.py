@@ -25,7 +25,7 @@ import numpy as np
 
 from forms.homogeneous import homogeneous_state
 from forms.parameters import preset
-from studies._common import parse_arguments, save
+from studies._common import run_study
 
 ZETA = 2.0
 LINEAR_RANGE = (2.0, 5.0)
@@ -94,10 +94,7 @@ def plot(data: dict):
 
 
 def main(argv=None) -> dict:
-    args = parse_arguments("fig1", __doc__, argv)
-    data = compute(points=60 if args.quick else 200)
-    save(args.out, "fig1", data, plot(data))
-    return data
+    return run_study("fig1", __doc__, compute, plot, quick_points=60, points=200, argv=argv)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 
 from forms.homogeneous import homogeneous_state, negative_compressibility, pressure_slope
 from forms.parameters import preset
-from studies._common import parse_arguments, save
+from studies._common import run_study
 
 GAMMA = 0.9
 
@@ -84,10 +84,7 @@ def plot(data: dict):
 
 
 def main(argv=None) -> dict:
-    args = parse_arguments("fig2", __doc__, argv)
-    data = compute(points=120 if args.quick else 400)
-    save(args.out, "fig2", data, plot(data))
-    return data
+    return run_study("fig2", __doc__, compute, plot, quick_points=120, points=400, argv=argv)
 
 
 if __name__ == "__main__":

@@ -84,3 +84,15 @@ def test_under_mpirun_only_rank_0_prints():
     bad = granular_bif("homogeneous", "--f", "2", mpi_ranks=2)
     assert bad.returncode == 2
     assert len([line for line in bad.stderr.splitlines() if "granular-bif: error" in line]) == 1
+
+
+def test_no_convergence_exits_3_with_one_line(monkeypatch, capsys):
+    import forms.homogeneous
+    from bifurcation.cli import main
+
+    monkeypatch.setattr(forms.homogeneous, "_MAX_ITERATIONS", 1)
+    assert main(["homogeneous", "--f", "0.4"]) == 3
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.strip().splitlines()
+    assert "not converged" in line and "f = 0.4" in line

@@ -32,18 +32,32 @@ def test_residuals_of_eqs_4_and_5_across_the_valid_range(name, overrides):
 @pytest.mark.parametrize("name, overrides", CASES)
 def test_pressure_matches_a_high_precision_solution(name, overrides):
     params = preset(name, **overrides)
-    f = np.array([1e-4, 0.3, 0.5, 0.81, 0.999, 1 - 1e-6])
-    gamma = np.array([0.6 + 1e-6, 0.61, 0.9, 3.0, 10.0])
-    state = homogeneous_state(params, f[:, None], gamma[None, :])
+    corners_f, corners_gamma = np.meshgrid([1e-4, 0.3, 0.5, 0.81, 0.999, 1 - 1e-6], [0.6 + 1e-6, 0.61, 0.9, 3.0, 10.0])
+    rng = np.random.default_rng(7)  # and points spread in ln(zeta - 1) and ln(Gamma - Gamma_1)
+    f = np.concatenate([corners_f.ravel(), 1 / (1 + 10 ** rng.uniform(-6, 4, 40))])
+    gamma = np.concatenate([corners_gamma.ravel(), 0.6 + 10 ** rng.uniform(-6, np.log10(9.4), 40)])
+    state = homogeneous_state(params, f, gamma)
     with mp.workdps(250):  # textbook root and naive Phi each cancel ~60 digits at the coldest corner
         for index in np.ndindex(state.p.shape):
             model = PaperModel(params, state.gamma[index])
             exact = model.homogeneous_pressure(state.f[index], state.p[index])
-            assert abs(state.p[index] - exact) <= 1e-12 * exact, (index, state.p[index], exact)
+            # 1e-12 is the requirement; 1e-13 keeps a margin that still catches a sloppy stop
+            assert abs(state.p[index] - exact) <= 1e-13 * exact, (index, state.p[index], exact)
             zeta = 1 / mp.mpf(state.f[index])
             s = model.sqrt_energy(zeta, exact)
             assert abs(state.E_v[index] - s**2) <= 1e-12 * s**2
             assert abs(state.T_h[index] - model.temperature(zeta, exact)) <= 1e-12 * model.temperature(zeta, exact)
+
+
+@pytest.mark.parametrize("f, gamma", [(0.999969856, 0.600007761), (0.998531987, 0.600001438), (0.999621683, 0.600161473)])
+def test_dense_cold_states_are_solved_to_round_off(f, gamma):
+    # Dense and barely detached: Newton and the bracket meet within a few ulps of ln P, and a
+    # stop on the bracket's bisection side once left errors of 1e-13 here (now ~5e-15).
+    params = preset("fig1")
+    P = float(homogeneous_state(params, f, gamma).p)
+    with mp.workdps(250):
+        exact = PaperModel(params, gamma).homogeneous_pressure(f, P)
+    assert abs(P - exact) <= 3e-14 * exact
 
 
 @pytest.mark.parametrize("name, overrides", CASES)
@@ -132,3 +146,25 @@ def test_negative_compressibility_starts_at_the_pressure_maximum():
     peak = homogeneous_state(params, f_start).p
     for offset in (1e-2, 1e-4):
         assert np.all(homogeneous_state(params, [f_start - offset, f_start + offset]).p < peak)
+
+
+def test_homogeneous_states_need_no_finite_element_stack():
+    # 0D work must not pay for (or depend on) dolfinx, UFL or PETSc.
+    import subprocess
+    import sys
+
+    code = ("import sys; from forms.homogeneous import homogeneous_state; from forms.parameters import preset; "
+            "homogeneous_state(preset('fig3'), 0.5); "
+            "print(sorted(m for m in ('dolfinx', 'ufl', 'petsc4py', 'mpi4py') if m in sys.modules))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"
+
+
+def test_a_solver_that_runs_out_of_iterations_says_where(monkeypatch):
+    import forms.homogeneous as homogeneous
+    from bifurcation.errors import ConvergenceError
+
+    monkeypatch.setattr(homogeneous, "_MAX_ITERATIONS", 2)
+    with pytest.raises(ConvergenceError, match=r"at f = 0.3, gamma = 0.9"):
+        homogeneous.homogeneous_state(preset("fig3"), [0.3, 0.6], 0.9)
