@@ -46,10 +46,11 @@ test: test-serial test-mpi
 test-serial: deps $(INSTALLED)
 	$(PYTHON) -m pytest -p no:cacheprovider --color=no tests
 
-# Collective tests on two ranks; rank 1 runs the same tests silently (any failure still fails the run).
+# Collective tests on two ranks; rank 1 runs the same tests silently (any failure still fails
+# the run). Each rank gets its own pytest temporary folder so that neither cleans the other's.
+PYTEST_RANK := $(PYTHON) -m pytest -p no:cacheprovider --color=no -m mpi --basetemp="$$(mktemp -d)" tests
 test-mpi: deps $(INSTALLED)
-	$(MPIRUN) -n 2 bash -c 'if [ "$$OMPI_COMM_WORLD_RANK" = 0 ]; then exec $(PYTHON) -m pytest -p no:cacheprovider --color=no -m mpi tests; \
-	  else exec $(PYTHON) -m pytest -p no:cacheprovider --color=no -q -m mpi tests > /dev/null; fi'
+	$(MPIRUN) -n 2 bash -c 'if [ "$$OMPI_COMM_WORLD_RANK" = 0 ]; then exec $(PYTEST_RANK); else exec $(PYTEST_RANK) -q > /dev/null; fi'
 
 bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous

@@ -153,7 +153,7 @@ def homogeneous_state(params: ModelParameters, f, gamma=None) -> HomogeneousStat
     pressure iteration fails (it names the (f, gamma) where it stopped).
     """
     f, gamma, eps, k = _inputs(params, f, gamma)
-    flat = cl.Coefficients.from_parameters(params, gamma.ravel())
+    flat = dataclasses.replace(k, delta=np.ravel(k.delta), sqrt_Eg=np.ravel(k.sqrt_Eg))
     P = _solve_pressure(eps.ravel(), flat, f.ravel(), gamma.ravel()).reshape(eps.shape)
     T = cl.temperature(eps, P)
     E_v = cl.sqrt_vertical_energy(eps, P, k) ** 2
