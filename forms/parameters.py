@@ -23,6 +23,7 @@ __all__ = [
     "check_filling_fraction",
     "GRAVITY",
     "ALLOWED_RANGES",
+    "EXPERIMENTS",
 ]
 
 GRAVITY = 9.80665  # m/s^2
