@@ -70,12 +70,12 @@ def _homogeneous(args: argparse.Namespace) -> Report:
         "preset": args.preset,
         "params": params.as_dict(),
     }
-    compressibility = "negative (unstable)" if slope < 0 else "positive"
+    compressibility = "negative compressibility: the uniform gas is unstable" if slope < 0 else "positive compressibility"
     summary = "\n".join([
         f"homogeneous state at f = {args.f:g}, Gamma = {params.gamma:g} (preset {args.preset})",
         f"  pressure p         = {values['p']:.12g}",
         f"  T_h, E_v, T_v      = {values['T_h']:.12g}, {values['E_v']:.12g}, {values['T_v']:.12g}",
-        f"  dp/df              = {slope:.6g} (compressibility {compressibility})",
+        f"  dp/df              = {slope:.6g} ({compressibility})",
         f"  residual Eqs.(4-5) = {values['residual']:.2e} (relative)",
     ])
     return Report(summary, data)
