@@ -1,4 +1,4 @@
-# make run    install what is missing, then run the main study (for now: Fig. 2)
+# make run    install what is missing, then compute the phase diagram (paper Fig. 3)
 # make test   install what is missing, then run the tests, serial and under mpirun -n 2
 # make bench  benchmarks, printing their figures
 # make figures  the plots of docs/results.md
@@ -38,8 +38,8 @@ $(INSTALLED): pyproject.toml | deps
 	@touch $@
 
 run: deps $(INSTALLED)
-	$(PYTHON) -m studies.fig2 --out $(OUT)/fig2
-	@echo "Fig. 2 study: $(OUT)/fig2/fig2.png (plot) and $(OUT)/fig2/fig2.json (data)"
+	$(VENV)/bin/granular-bif phase-diagram --preset fig3 --out $(OUT)/phase-diagram
+	@echo "phase diagram: $(OUT)/phase-diagram/phase-diagram.png (and .pdf), data in $(OUT)/phase-diagram/phase-diagram.json"
 
 test: test-serial test-mpi
 
@@ -54,11 +54,13 @@ test-mpi: deps $(INSTALLED)
 
 bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous
+	$(PYTHON) -m studies.bench_phase_diagram
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)
 	$(PYTHON) -m studies.fig1 --out docs/figures
 	$(PYTHON) -m studies.fig2 --out docs/figures
+	$(PYTHON) -m studies.phase_diagram --out docs/figures
 	rm -f docs/figures/*.json
 
 clean:

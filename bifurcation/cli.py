@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 from bifurcation import io
 from bifurcation.errors import ConvergenceError, InputError
 
-__all__ = ["Command", "Report", "main", "number", "PROGRAM"]
+__all__ = ["Command", "Report", "main", "number", "count", "PROGRAM"]
 
 PROGRAM = "granular-bif"
 ENTRY_POINT_GROUP = "bifurcation.commands"
@@ -59,6 +59,21 @@ def number(allowed: str) -> Callable[[str], float]:
             value = float("nan")
         if value != value or value in (float("inf"), float("-inf")):
             raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (allowed: {allowed})")
+        return value
+
+    return convert
+
+
+def count(minimum: int) -> Callable[[str], int]:
+    """argparse type: an integer >= minimum; the error message quotes the range."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer (allowed: >= {minimum})") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is outside the allowed range: >= {minimum}")
         return value
 
     return convert

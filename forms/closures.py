@@ -11,6 +11,7 @@ rounded down to eps = 1e-300, where T^(3/2) alone would underflow.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass
@@ -35,6 +36,9 @@ __all__ = [
     "conductivity",
     "sqrt_vertical_energy",
     "heat_rates",
+    "heat_rates_at_ratio",
+    "saturation_pressure",
+    "imbalance",
     "source",
     "flux_coefficient",
 ]
@@ -45,12 +49,23 @@ C1, C2 = 3.8, 4.45  # single-particle bouncing energy fit
 _SQRT8_NC = math.sqrt(8.0) * N_C
 
 
+def _is_ufl(values) -> bool:
+    ufl = sys.modules.get("ufl")
+    return ufl is not None and any(isinstance(v, ufl.core.expr.Expr) for v in values)
+
+
 def _sqrt(*values):
     """sqrt of UFL when any value is a UFL expression, numpy's otherwise."""
-    ufl = sys.modules.get("ufl")
-    if ufl is not None and any(isinstance(v, ufl.core.expr.Expr) for v in values):
-        return ufl.sqrt
-    return numpy.sqrt
+    return sys.modules["ufl"].sqrt if _is_ufl(values) else numpy.sqrt
+
+
+def _exp(*values):
+    return sys.modules["ufl"].exp if _is_ufl(values) else numpy.exp
+
+
+def _expm1(*values):
+    # UFL has no expm1; there the plain form is the best on offer
+    return (lambda x: sys.modules["ufl"].exp(x) - 1) if _is_ufl(values) else numpy.expm1
 
 
 @dataclass(frozen=True)
@@ -69,6 +84,10 @@ class Coefficients:
     mu0: Any
     delta: Any  # exponent of T_v = (1 - 1/zeta)^delta E_v
     sqrt_Eg: Any  # sqrt of the single-particle bouncing energy E_g(Gamma)
+
+    def at(self, points) -> "Coefficients":
+        """The coefficients of some of the points, where delta and sqrt_Eg are arrays over points."""
+        return dataclasses.replace(self, delta=self.delta[points], sqrt_Eg=self.sqrt_Eg[points])
 
     @classmethod
     def from_parameters(cls, params, gamma=None) -> "Coefficients":
@@ -157,13 +176,15 @@ def conductivity(eps, P, k: Coefficients):
     return k.sigma * number_density(eps) * (k.a1 * mean_free_path(eps) + 1) ** 2 * kin.sqrt_T_over_lambda
 
 
-def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics):
+def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics, excess_fraction=None):
     """s = sqrt(E_v) and d = sqrt(E_g) - s from Eq. (4), each without cancellation.
 
     Eq. (4) is a s^2 + bbar s - q = 0 with a = c theta sqrt(T)/lambda, q = bbar sqrt(E_g) + c T^(3/2)/lambda.
     In d it reads a d^2 - (2 a sqrt(E_g) + bbar) d + c sqrt(T)/lambda (theta E_g - T) = 0, whose
     discriminant is again bbar^2 + 4 a q: both roots come from sums of positive terms, except
-    theta E_g - T, which is the physics (d = 0 exactly where T = theta E_g).
+    theta E_g - T, which is the physics (d = 0 exactly where T = theta E_g). When the caller
+    knows excess_fraction = 1 - T/(theta E_g) better than T and theta E_g themselves (see
+    heat_rates_at_ratio), it is used instead of that subtraction.
     theta sqrt(T)/lambda is assembled as eps^(delta - 1/2) so that neither theta nor 1/lambda is formed alone.
     """
     theta_over_sqrt_eps = eps ** (k.delta - 0.5) / (1 + eps) ** k.delta
@@ -171,7 +192,10 @@ def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics):
     q = k.bbar * k.sqrt_Eg + k.c * kin.T_over_lambda * kin.sqrt_T
     root = _sqrt(a, q)(k.bbar**2 + 4 * a * q)
     s = 2 * q / (k.bbar + root)
-    excess_over_sqrt_eps = theta_over_sqrt_eps * k.sqrt_Eg**2 - kin.T_per_eps * kin.sqrt_eps  # (theta E_g - T)/sqrt(eps)
+    if excess_fraction is None:  # (theta E_g - T)/sqrt(eps)
+        excess_over_sqrt_eps = theta_over_sqrt_eps * k.sqrt_Eg**2 - kin.T_per_eps * kin.sqrt_eps
+    else:
+        excess_over_sqrt_eps = theta_over_sqrt_eps * k.sqrt_Eg**2 * excess_fraction
     d = 2 * k.c * kin.sqrt_T_over_lambda_sqrt_eps * excess_over_sqrt_eps / (2 * a * k.sqrt_Eg + k.bbar + root)
     return s, d
 
@@ -181,7 +205,7 @@ def sqrt_vertical_energy(eps, P, k: Coefficients):
     return _vertical_balance(eps, P, k, _Kinetics(eps, P))[0]
 
 
-def heat_rates(eps, P, k: Coefficients):
+def heat_rates(eps, P, k: Coefficients, excess_fraction=None):
     """(gain, loss) of the horizontal temperature per particle, Eq. (5) without conduction.
 
     gain = bbar (sqrt(E_g) - sqrt(E_v)), the plate's net input, which by Eq. (4) is the net
@@ -189,12 +213,42 @@ def heat_rates(eps, P, k: Coefficients):
     loss = R T^(3/2)/lambda + bbar T / sqrt(E_v) (inelastic collisions and plate friction).
     Neither contains the collision rate c sqrt(T)/lambda times T or T_v separately: near close
     packing those are huge and nearly equal, and their difference would be round-off.
+    excess_fraction, if given, is 1 - T/(theta E_g) known to more digits than P (see heat_rates_at_ratio).
     """
     kin = _Kinetics(eps, P)
-    s, d = _vertical_balance(eps, P, k, kin)
+    s, d = _vertical_balance(eps, P, k, kin, excess_fraction)
     gain = k.bbar * d
     loss = k.R * kin.T_over_lambda * kin.sqrt_T + k.bbar * kin.T / s
     return gain, loss
+
+
+def saturation_pressure(eps, k: Coefficients):
+    """P_sat, the pressure at which T = theta E_g: there Eq. (4) gives E_v = E_g and the plate's
+    net input vanishes (Phi > 0). Formed without theta alone, which can underflow."""
+    theta_over_eps = eps ** (k.delta - 1) / (1 + eps) ** k.delta
+    return theta_over_eps * k.sqrt_Eg**2 / _temperature_per_eps(eps)
+
+
+def heat_rates_at_ratio(eps, log_ratio, k: Coefficients):
+    """heat_rates at the pressure P = P_sat exp(log_ratio), i.e. T = theta E_g exp(log_ratio).
+
+    Near close packing with R = 0 the homogeneous state has T within a relative 1e-60 of
+    theta E_g: no double P resolves it, but log_ratio does, and theta E_g - T = -theta E_g
+    expm1(log_ratio) keeps all its digits. Returns (gain, loss, P).
+    """
+    expm1 = _expm1(eps, log_ratio)
+    P = saturation_pressure(eps, k) * _exp(eps, log_ratio)(log_ratio)
+    gain, loss = heat_rates(eps, P, k, excess_fraction=-expm1(log_ratio))
+    return gain, loss, P
+
+
+def imbalance(eps, P, k: Coefficients):
+    """(loss - gain) / (loss + gain) of the horizontal temperature, in (-1, 1) where T <= theta E_g.
+
+    Zero exactly where Phi is; the bounded form is what root finders in P want.
+    """
+    gain, loss = heat_rates(eps, P, k)
+    return (loss - gain) / (loss + gain)
 
 
 def source(eps, P, k: Coefficients):

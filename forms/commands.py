@@ -3,11 +3,15 @@ from __future__ import annotations
 
 import argparse
 
-from bifurcation.cli import Command, Report, number
+import logging
+
+from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
 from forms.parameters import ALLOWED_RANGES, PRESETS, ModelParameters, ParameterError, preset
 
 __all__ = ["COMMANDS", "add_model_options", "model_from_args"]
+
+log = logging.getLogger(__name__)
 
 _MODEL_OPTIONS = {
     "gamma": "plate acceleration Gamma",
@@ -58,7 +62,7 @@ def _homogeneous(args: argparse.Namespace) -> Report:
         state = homogeneous_state(params, args.f)
     except ParameterError as error:
         raise _option_error(error) from None
-    slope = pressure_slope(params, args.f, state=state)
+    slope = pressure_slope(params, args.f)
     values = {key: float(getattr(state, key)) for key in ("f", "gamma", "p", "T_h", "E_v", "T_v", "residual")}
     data = {
         **values,
@@ -81,6 +85,86 @@ def _homogeneous(args: argparse.Namespace) -> Report:
     return Report(summary, data)
 
 
+def _float_or_none(value) -> float | None:
+    value = float(value)
+    return value if value == value else None
+
+
+def _spinodal(args: argparse.Namespace) -> Report:
+    from forms.homogeneous import spinodal
+
+    params = model_from_args(args)
+    result = spinodal(params, params.gamma)
+    f, p, eps = (_float_or_none(getattr(result, key)[0]) for key in ("f", "p", "eps"))
+    data = {"gamma": params.gamma, "f": f, "p": p, "eps": eps, "preset": args.preset, "params": params.as_dict()}
+    if f is None:
+        summary = f"no spinodal at Gamma = {params.gamma:g}: p_hom(f) rises all the way to close packing"
+    else:
+        summary = "\n".join([
+            f"bulk spinodal (dp/df = 0) at Gamma = {params.gamma:g} (preset {args.preset})",
+            f"  f = {f:.15g}  (zeta - 1 = {eps:.6e})",
+            f"  p = {p:.12g}; the homogeneous gas is unstable for f beyond it",
+        ])
+    return Report(summary, data)
+
+
+def _binodal(args: argparse.Namespace) -> Report:
+    from forms.area_rule import binodal
+
+    params = model_from_args(args)
+    result = binodal(params, params.gamma)
+    values = {key: _float_or_none(getattr(result, key)[0])
+              for key in ("P", "f_gas", "f_dense", "eps_gas", "area_residual", "error")}
+    data = {"gamma": params.gamma, **values, "newton_iterations": result.iterations,
+            "preset": args.preset, "params": params.as_dict()}
+    if values["P"] is None:
+        summary = f"no coexistence at Gamma = {params.gamma:g} (at or above the critical point)"
+    else:
+        summary = "\n".join([
+            f"coexistence (area rule, Eq. 8) at Gamma = {params.gamma:g} (preset {args.preset})",
+            f"  pressure P*  = {values['P']:.12g}",
+            f"  gas f_gas    = {values['f_gas']:.12g}  (zeta_g - 1 = {values['eps_gas']:.6e}); dense f = 1",
+            f"  |W| / int|F Phi| = {values['area_residual']:.1e}, estimated relative error {values['error']:.1e}",
+        ])
+    return Report(summary, data)
+
+
+def _phase_diagram_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--gamma-max", type=number("gamma-max > gamma1"), metavar="G",
+                        help="top of the Gamma range (default: the critical point)")
+    parser.add_argument("--points", type=count(3), default=100, metavar="N", help="Gamma values per curve (default 100)")
+    add_model_options(parser)
+
+
+def _phase_diagram(args: argparse.Namespace) -> Report:
+    from forms.phase_diagram import VARIANTS, figure, phase_diagram
+
+    params = model_from_args(args)
+    if args.gamma_max is not None and args.gamma_max <= params.gamma1:
+        raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma1 = {params.gamma1:g}")
+    log.info("phase diagram: spinodal, binodal and %d variants at %d values of Gamma", len(VARIANTS), args.points)
+    diagram = phase_diagram(params, gamma_max=args.gamma_max, points=args.points)
+    data = {**diagram.as_dict(), "preset": args.preset}
+    crit = diagram.critical
+    summary = "\n".join([
+        f"phase diagram (preset {args.preset}, {args.points} values of Gamma per curve)",
+        f"  Gamma_1 = {params.gamma1:g}: below it the particles do not leave the plate",
+        f"  critical point: Gamma_c = {crit.gamma:.12g}, f = 1, p_c = {crit.p:.10g}"
+        f"  (formulas: {crit.gamma_formula:.12g}, {crit.p_formula:.10g})",
+        f"  lowest coexisting f: f_c = {diagram.f_c:.10g} (at Gamma = {diagram.binodal.gamma[0]:.7g})",
+        f"  largest estimated binodal error: {float(max(diagram.binodal.error.max(), *(c.error.max() for _, c in diagram.variants.values()))):.1e}",
+    ])
+
+    def writer(kind):
+        return lambda path: figure(data).savefig(path, format=kind, dpi=150)
+
+    return Report(summary, data, figures={"phase-diagram.png": writer("png"), "phase-diagram.pdf": writer("pdf")})
+
+
 COMMANDS = [
     Command("homogeneous", "uniform steady state at one (f, Gamma)", _homogeneous_arguments, _homogeneous),
+    Command("spinodal", "bulk spinodal dp_hom/df = 0 at one Gamma", add_model_options, _spinodal),
+    Command("binodal", "coexistence of cluster and gas by the area rule at one Gamma", add_model_options, _binodal),
+    Command("phase-diagram", "binodals, spinodal and critical point in the (f, Gamma) plane (paper Fig. 3)",
+            _phase_diagram_arguments, _phase_diagram),
 ]

@@ -11,10 +11,14 @@ from bifurcation import io
 
 
 def run_study(name: str, doc: str, compute, plot, quick_points: int, points: int, argv=None) -> dict:
-    """Command line of a study: compute(points=...) the data, plot(data) it, save both; returns the data."""
+    """Command line of a study: compute(points=...) the data, plot(data) it, save both; returns the data.
+
+    plot returns one matplotlib Figure (saved as NAME.png) or a dict of them by file name.
+    """
     args = _parse_arguments(name, doc, argv)
     data = compute(points=quick_points if args.quick else points)
-    save(args.out, name, data, plot(data))
+    figures = plot(data)
+    save(args.out, name, data, figures if isinstance(figures, dict) else {f"{name}.png": figures})
     return data
 
 
@@ -28,11 +32,12 @@ def _parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
     return args
 
 
-def save(out: Path, name: str, data: dict, figure) -> tuple[Path, Path]:
-    """Write out/name.json and out/name.png (rank 0 only) and say where they are."""
-    json_path, png_path = out / f"{name}.json", out / f"{name}.png"
+def save(out: Path, name: str, data: dict, figures: dict) -> list[Path]:
+    """Write out/NAME.json and each figure as out/FILE (rank 0 only) and say where they are."""
+    paths = [out / f"{name}.json", *(out / file for file in figures)]
     if io.is_root():
-        io.write_json(json_path, data)
-        io.write_atomic(png_path, lambda path: figure.savefig(path, format="png", dpi=150))
-        print(f"{name}: wrote {json_path} and {png_path}")
-    return json_path, png_path
+        io.write_json(paths[0], data)
+        for path, figure in zip(paths[1:], figures.values()):
+            io.write_atomic(path, lambda temporary, figure=figure: figure.savefig(temporary, format=path.suffix[1:], dpi=150))
+        print(f"{name}: wrote " + ", ".join(str(path) for path in paths))
+    return paths

@@ -28,7 +28,7 @@ def compute(points: int = 400) -> dict:
     # Uniform in f for the body of the curve, geometric towards close packing.
     f = np.unique(np.concatenate([np.linspace(1e-3, 0.99, points), 1.0 - np.geomspace(1e-2, 1e-6, points // 4)]))
     state = homogeneous_state(params, f)
-    slope = pressure_slope(params, f, state=state)
+    slope = pressure_slope(params, f)
     # Second method for the slope: central differences with a step relative to the
     # distance from the ends of (0, 1); error ~ h^2 p''', measured against max |dp/df|.
     h = 1e-4 * np.minimum(f, 1.0 - f)
