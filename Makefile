@@ -61,7 +61,7 @@ figures: deps $(INSTALLED)
 	$(PYTHON) -m studies.fig1 --out docs/figures
 	$(PYTHON) -m studies.fig2 --out docs/figures
 	$(PYTHON) -m studies.phase_diagram --out docs/figures
-	rm -f docs/figures/*.json
+	rm -f docs/figures/*.json docs/figures/*.pdf
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info

@@ -21,7 +21,11 @@ Gamma -> Gamma_1); the threshold Gamma grows with f (the binodal is monotonic); 
 inelastic binodals are close; the density-gradient flux changes little.
 
 Near the critical point the study also measures how fast both curves approach close
-packing, 1 - f ~ (Gamma_c - Gamma)^nu, from the last decades of the sampled curves.
+packing, zeta - 1 ~ (Gamma_c - Gamma)^nu, from the last two decades of a geometric grid, and
+compares with nu = 2 from the dominant balance: with T = theta E_g/(1 + R/c) (1 - O(1/K)) and a
+collision rate K ~ (zeta - 1)^(delta/2 - 1), ln p_hom = C + (delta - 1) ln(zeta - 1)
+- b (zeta - 1)^(1/2) + ..., whose maximum sits at (zeta_s - 1)^(1/2) = 2 (delta - 1)/b, and
+delta - 1 is proportional to Gamma_c - Gamma. The binodal follows at a fixed ratio.
 """
 from __future__ import annotations
 

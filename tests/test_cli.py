@@ -96,3 +96,21 @@ def test_no_convergence_exits_3_with_one_line(monkeypatch, capsys):
     assert captured.out == ""
     (line,) = captured.err.strip().splitlines()
     assert "not converged" in line and "f = 0.4" in line
+
+
+def test_spinodal_and_binodal_json_and_their_absence_above_the_critical_point():
+    spin = json.loads(granular_bif("spinodal", "--gamma", "0.9", "--json").stdout)
+    assert {"gamma", "f", "p"} <= set(spin) and 0.5 < spin["f"] < 1
+    coexist = json.loads(granular_bif("binodal", "--gamma", "0.9", "--json").stdout)
+    assert {"gamma", "P", "f_gas", "f_dense"} <= set(coexist)
+    assert coexist["f_gas"] < spin["f"] and coexist["f_dense"] == 1.0 and coexist["P"] < spin["p"]
+    for command, key in (("spinodal", "f"), ("binodal", "P")):
+        above = granular_bif(command, "--gamma", "1.2", "--json")
+        assert above.returncode == 0 and json.loads(above.stdout)[key] is None
+
+
+@pytest.mark.parametrize("args, option", [(["--points", "2"], "--points"), (["--points", "x"], "--points"),
+                                          (["--gamma-max", "0.5"], "--gamma-max")])
+def test_phase_diagram_bad_input(args, option):
+    run = granular_bif("phase-diagram", *args)
+    assert run.returncode == 2 and option in run.stderr and len(run.stderr.strip().splitlines()) == 1

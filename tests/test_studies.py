@@ -42,3 +42,20 @@ def test_fig2_negative_compressibility(tmp_path):
     (interval,) = data["negative_compressibility"]
     assert interval["f_start"] == peak["f"]
     assert np.all(np.asarray(data["dp_df"])[f > peak["f"]] < 0)
+
+
+def test_phase_diagram_study(tmp_path):
+    from studies import phase_diagram
+
+    phase_diagram.main(["--out", str(tmp_path), "--quick"])
+    data = _outputs(tmp_path, "phase_diagram")
+    for name in ("phase_diagram_fig3.png", "phase_diagram_fig3.pdf"):
+        assert (tmp_path / name).stat().st_size > 1000
+    checks = data["checks"]
+    assert checks["binodal_increasing_in_gamma"] and checks["binodal_on_gas_side_of_spinodal"]
+    assert checks["largest_binodal_error"] < 1e-9
+    # Both curves reach close packing like (Gamma_c - Gamma)^2, the dominant-balance exponent
+    # derived in the study's docstring (R > 0; for R = 0 the corrections are larger).
+    approach = data["critical_approach"]["R = 0.0885"]
+    assert approach["nu_spinodal"] == pytest.approx(2.0, abs=0.05)
+    assert approach["nu_binodal"] == pytest.approx(2.0, abs=0.05)
