@@ -67,8 +67,8 @@ class Binodal:
     f_gas      gas-side binodal 1/zeta_g; eps_gas = zeta_g - 1 keeps its digits near close packing
     f_dense    the dense side, close packing: 1
     area_residual  |W| relative to int |F Phi| at the answer
-    error          estimated relative error of (P*, eps_gas): the larger of their change from
-                   the rule one level coarser and of the last Newton update
+    error          estimated relative error of (P*, eps_gas): the larger of their first-order
+                   change under the rule one level coarser and of the last Newton update
     """
 
     gamma: np.ndarray
@@ -116,8 +116,22 @@ def area(params: ModelParameters, eps_gas, P, gamma=None, level: int = AreaRuleS
     return W, parts
 
 
-def _newton(params, gamma, ln_eps, ln_P, settings, level):
-    """Newton's method on (ln eps_g, ln P) for Phi(eps_g; P) = 0 and W = 0, every point at once.
+def _newton_step(eps, P, k_gas, k_nodes, level):
+    """Newton update of (ln eps_g, ln P) for Phi(eps_g; P) = 0 (as the bounded imbalance) and W = 0."""
+    h = _COMPLEX_STEP
+    r = cl.imbalance(eps, P, k_gas)
+    dr_dln_eps = cl.imbalance(eps * (1 + 1j * h), P, k_gas).imag / h
+    dr_dln_P = cl.imbalance(eps, P * (1 + 1j * h), k_gas).imag / h
+    W, parts, dW_dP = _area_and_slope(eps, P, k_nodes, level)
+    # dW/d ln eps_g is the integrand at the gas end, eps_g F Phi(eps_g), zero at a solution.
+    dW_dln_eps = eps * cl.flux_coefficient(eps, P, k_gas) * cl.source(eps, P, k_gas)
+    a, b, c, d = dr_dln_eps, dr_dln_P, dW_dln_eps / parts, dW_dP * P / parts
+    determinant = a * d - b * c
+    return -(d * r - b * W / parts) / determinant, -(a * W / parts - c * r) / determinant
+
+
+def _newton(params, gamma, ln_eps, ln_P, settings):
+    """Newton's method on (ln eps_g, ln P), every point at once.
 
     A point stops when its update is below settings.tolerance, or when its updates, already
     below 1e-8, stop shrinking: near the critical point binodal and spinodal merge, dPhi/deps
@@ -129,19 +143,9 @@ def _newton(params, gamma, ln_eps, ln_P, settings, level):
     ln_eps, ln_P = ln_eps.copy(), ln_P.copy()
     last_step = np.full(gamma.size, np.inf)
     active = np.arange(gamma.size)
-    h = _COMPLEX_STEP
     for iteration in range(1, settings.max_iterations + 1):
-        eps, P, k = np.exp(ln_eps[active]), np.exp(ln_P[active]), k_gas.at(active)
-        r = cl.imbalance(eps, P, k)
-        dr_dln_eps = cl.imbalance(eps * (1 + 1j * h), P, k).imag / h
-        dr_dln_P = cl.imbalance(eps, P * (1 + 1j * h), k).imag / h
-        W, parts, dW_dP = _area_and_slope(eps, P, k_nodes.at(active), level)
-        # dW/d ln eps_g is the integrand at the gas end, eps_g F Phi(eps_g), zero at a solution.
-        dW_dln_eps = eps * cl.flux_coefficient(eps, P, k) * cl.source(eps, P, k)
-        a, b, c, d = dr_dln_eps, dr_dln_P, dW_dln_eps / parts, dW_dP * P / parts
-        determinant = a * d - b * c
-        step_eps = -(d * r - b * W / parts) / determinant
-        step_P = -(a * W / parts - c * r) / determinant
+        step_eps, step_P = _newton_step(np.exp(ln_eps[active]), np.exp(ln_P[active]),
+                                        k_gas.at(active), k_nodes.at(active), settings.level)
         ln_eps[active] += step_eps
         ln_P[active] += step_P
         step = np.maximum(np.abs(step_eps), np.abs(step_P))
@@ -185,12 +189,14 @@ def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = Ar
         hi = np.where(relative_area(hi, np.arange(points.size)) < 0, hi, _DILUTE_LN_EPS)
         start = bracketed_roots(relative_area, lo, hi, xtol=settings.bracket_tolerance)
         start_P = homogeneous_state(params, gamma=gamma[points], eps=np.exp(start)).p
-        ln_eps, ln_P, newton_error, iterations = _newton(params, gamma[points], start, np.log(start_P), settings, settings.level)
-        coarse_eps, coarse_P, _, _ = _newton(params, gamma[points], ln_eps, ln_P, settings, settings.level - 1)
+        ln_eps, ln_P, newton_error, iterations = _newton(params, gamma[points], start, np.log(start_P), settings)
         eps_gas[points], P[points] = np.exp(ln_eps), np.exp(ln_P)
+        # Quadrature error: the first-order change of the answer under the rule one level coarser.
+        coarse_eps, coarse_P = _newton_step(eps_gas[points], P[points], cl.Coefficients.from_parameters(params, gamma[points]),
+                                            k_nodes, settings.level - 1)
         W, parts = area(params, eps_gas[points], P[points], gamma[points], settings.level)
         residual[points] = np.abs(W) / parts
-        quadrature = np.maximum(np.abs(np.expm1(coarse_eps - ln_eps)), np.abs(np.expm1(coarse_P - ln_P)))
+        quadrature = np.maximum(np.abs(np.expm1(coarse_eps)), np.abs(np.expm1(coarse_P)))
         error[points] = np.maximum(quadrature, newton_error)
     return Binodal(gamma, exists, P, 1.0 / (1.0 + eps_gas), eps_gas, np.where(exists, 1.0, np.nan),
                    residual, error, iterations)
