@@ -81,6 +81,11 @@ def test_under_mpirun_only_rank_0_prints():
     lines = run.stdout.strip().splitlines()
     assert len(lines) == 1
     assert json.loads(lines[0])["p"] == serial["p"]
+    diagram = granular_bif("phase-diagram", "--points", "5", "--json", "--quiet", mpi_ranks=2)
+    assert diagram.returncode == 0, diagram.stderr
+    (line,) = diagram.stdout.strip().splitlines()
+    serial_diagram = json.loads(granular_bif("phase-diagram", "--points", "5", "--json", "--quiet").stdout)
+    assert json.loads(line)["binodal"]["p"] == serial_diagram["binodal"]["p"]
     bad = granular_bif("homogeneous", "--f", "2", mpi_ranks=2)
     assert bad.returncode == 2
     assert len([line for line in bad.stderr.splitlines() if "granular-bif: error" in line]) == 1

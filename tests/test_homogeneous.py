@@ -168,3 +168,18 @@ def test_a_solver_that_runs_out_of_iterations_says_where(monkeypatch):
     monkeypatch.setattr(homogeneous, "_MAX_ITERATIONS", 2)
     with pytest.raises(ConvergenceError, match=r"at f = 0.3, gamma = 0.9"):
         homogeneous.homogeneous_state(preset("fig3"), [0.3, 0.6], 0.9)
+
+
+@pytest.mark.parametrize("eps", [1e-20, 1e-60, 1e-150])
+def test_elastic_dense_states_beyond_the_resolution_of_P(eps):
+    # R = 0 next to close packing: T = theta E_g (1 - 1e-60 or so); the solver's variable
+    # ln(P/P_sat) resolves what P alone cannot. Checked against the paper's equations at
+    # enough digits to see that relative 1e-60.
+    params = preset("fig3", R=0.0, gamma=1.1)
+    P = float(homogeneous_state(params, eps=eps).p)
+    with mp.workdps(int(2 * -np.log10(eps)) + 60):
+        model = PaperModel(params)
+        zeta = 1 + mp.mpf(eps)
+        exact = model.homogeneous_pressure(1 / zeta, P)
+    assert abs(P - exact) <= 1e-13 * exact
+    assert pressure_slope(params, eps=eps) < 0  # delta > 1: p falls towards close packing
