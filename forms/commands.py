@@ -123,7 +123,7 @@ def _binodal(args: argparse.Namespace) -> Report:
         summary = "\n".join([
             f"coexistence (area rule, Eq. 8) at Gamma = {params.gamma:g} (preset {args.preset})",
             f"  pressure P*  = {values['P']:.12g}",
-            f"  gas f_gas    = {values['f_gas']:.12g}  (zeta_g - 1 = {values['eps_gas']:.6e}); dense f = 1",
+            f"  gas f_gas    = {values['f_gas']:.15g}  (zeta_g - 1 = {values['eps_gas']:.6e}); dense f = 1",
             f"  |W| / int|F Phi| = {values['area_residual']:.1e}, estimated relative error {values['error']:.1e}",
         ])
     return Report(summary, data)
