@@ -1,0 +1,274 @@
+"""Pseudo-arclength continuation of F(u, s; p) = 0, G(u, s; p) = 0 in one parameter p.
+
+Each step predicts along the unit tangent t (weighted inner product, see `newton.LinearSystem`),
+x_pred = x + h t, and corrects with Newton on the system extended by the arclength equation
+<t, x - x_pred> = 0. The tangent at the new point solves the same bordered Jacobian with the
+old tangent as last row, which keeps the orientation. The step h grows after easy steps, halves
+after failures, and a step below `min_step` stops the run with `ConvergenceError` (the points
+found so far are already streamed). Accepted points are written one JSON object per line,
+flushed and synced, as they are found.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from bifurcation import io
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.events import Event, TestFunction, functional_value, locate, tangent
+from bifurcation.newton import LinearSystem, State, correct
+from bifurcation.problem import BifurcationProblem
+
+__all__ = ["ContinuationSettings", "Point", "Branch", "JsonLines", "continuation", "point_record"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ContinuationSettings:
+    """Every setting of a continuation run, with its default.
+
+    step            initial arclength step (weighted norm: field dofs count 1/N each)
+    min_step        below this the run stops with ConvergenceError
+    max_step        the step never grows beyond this
+    grow, shrink    step factors after an easy step / a failed step
+    easy_iterations a step converged in at most this many Newton iterations is easy
+    max_steps       stop after this many accepted points (after the first)
+    direction       +1 or -1: the initial sign of dp/ds
+    newton_max_iterations, newton_step_tolerance   corrector: stop when the weighted
+                    Newton step < tolerance (1 + |x|); fail after max iterations
+    field_weight    weight of the (dof-averaged) field against scalars and parameter
+    event_tolerance located events are accurate to this in the parameter
+    prefix          PETSc options prefix of the corrector's KSP
+    """
+
+    step: float = 0.05
+    min_step: float = 1e-7
+    max_step: float = 0.5
+    grow: float = 1.5
+    shrink: float = 0.5
+    easy_iterations: int = 3
+    max_steps: int = 200
+    direction: int = 1
+    newton_max_iterations: int = 10
+    newton_step_tolerance: float = 1e-10
+    field_weight: float = 1.0
+    event_tolerance: float = 1e-10
+    prefix: str = "bif_corrector_"
+
+    def __post_init__(self):
+        positive = {"step": self.step, "min_step": self.min_step, "max_step": self.max_step,
+                    "newton_step_tolerance": self.newton_step_tolerance, "event_tolerance": self.event_tolerance,
+                    "field_weight": self.field_weight}
+        for name, value in positive.items():
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"continuation setting {name} = {value!r} must be a positive number")
+        if not self.min_step <= self.step <= self.max_step:
+            raise InputError(f"continuation step {self.step} must lie in [min_step, max_step] = [{self.min_step}, {self.max_step}]")
+        if not (self.grow >= 1 and 0 < self.shrink < 1):
+            raise InputError(f"continuation grow = {self.grow} must be >= 1 and shrink = {self.shrink} in (0, 1)")
+        if self.direction not in (1, -1):
+            raise InputError(f"continuation direction = {self.direction!r} must be +1 or -1")
+        for name in ("easy_iterations", "max_steps", "newton_max_iterations"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"continuation setting {name} must be a positive integer")
+
+    @property
+    def newton(self) -> dict:
+        return {"max_iterations": self.newton_max_iterations, "step_tolerance": self.newton_step_tolerance}
+
+
+@dataclass
+class Point:
+    """An accepted point: all parameters, scalars and functionals there, and how it was found."""
+
+    index: int
+    parameters: dict
+    scalars: dict
+    functionals: dict
+    newton_iterations: int
+    step: float
+    tangent_parameter: float
+    seconds: float
+
+
+@dataclass
+class Branch:
+    parameter: str
+    points: list[Point] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    stop_reason: str = ""
+    last: State | None = None  # state and tangent at the last point
+    last_tangent: State | None = None
+    counts: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+
+    def values(self, name: str) -> np.ndarray:
+        """A parameter, scalar or functional along the branch."""
+        for group in ("parameters", "scalars", "functionals"):
+            if name in getattr(self.points[0], group):
+                return np.array([getattr(point, group)[name] for point in self.points])
+        raise KeyError(name)
+
+    def events_of(self, kind: str) -> list[Event]:
+        return [event for event in self.events if event.kind == kind]
+
+
+class JsonLines:
+    """Append-only JSON lines on MPI rank 0: each record is flushed and synced as it is written."""
+
+    def __init__(self, path: Path | str | None):
+        self.path = None if path is None else Path(path)
+        self._file = None
+        if self.path is not None and io.is_root():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "w")
+
+    def write(self, record: dict) -> None:
+        if self._file is not None:
+            self._file.write(io.dumps(record) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def point_record(system: LinearSystem, state: State) -> dict:
+    """{parameters, scalars, functionals} at `state` (loaded into the problem)."""
+    problem = system.problem
+    system.load(state)
+    return {
+        "parameters": {name: problem.get_parameter(name) for name in problem.parameters},
+        "scalars": dict(zip(problem.scalar_names, map(float, state.s))),
+        "functionals": {name: functional_value(system, name) for name in problem.functionals},
+    }
+
+
+def _unit(system: LinearSystem, which: str, sign: float = 1.0) -> State:
+    e = system.zero_state()
+    if which == "p":
+        e.p = sign
+    return e
+
+
+def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[float, float],
+                 settings: ContinuationSettings = ContinuationSettings(), events: Sequence[TestFunction] = (),
+                 stream: Path | str | None = None, keep_event_states: bool = False) -> Branch:
+    """Continue the solution in `problem` (its current u and scalars are the first guess) in `parameter`.
+
+    The run starts at the parameter's current value, which must lie in bounds = (p_min, p_max),
+    and stops when it leaves them (the last point is placed on the bound), after
+    settings.max_steps points, or with ConvergenceError when the step falls below min_step.
+    Returns the Branch; with `stream`, every point and event is also a line of that file.
+    """
+    lo, hi = float(min(bounds)), float(max(bounds))
+    p0 = problem.get_parameter(parameter)
+    if not lo <= p0 <= hi:
+        raise InputError(f"start value {parameter} = {p0:g} outside the continuation range [{lo:g}, {hi:g}]")
+    system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight)
+    writer = JsonLines(stream)
+    branch = Branch(parameter)
+    started = time.perf_counter()
+    try:
+        _run(system, branch, (lo, hi), settings, list(events), writer, keep_event_states)
+    finally:
+        branch.counts = dict(system.counts)
+        branch.seconds = {**system.seconds, "total": time.perf_counter() - started}
+        writer.write({"type": "end", "stop_reason": branch.stop_reason or "error", "points": len(branch.points),
+                      "counts": branch.counts, "seconds": branch.seconds})
+        writer.close()
+        system.destroy()
+    return branch
+
+
+def _run(system, branch, bounds, settings, tests, writer, keep_event_states):
+    lo, hi = bounds
+    name = system.parameter
+    e_p = _unit(system, "p")
+    clock = time.perf_counter()
+    first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
+    if not first.converged:
+        raise ConvergenceError(f"first point at {name} = {system.problem.get_parameter(name):.12g}: {first.reason}")
+    x, t = first.state, tangent(system, _unit(system, "p", settings.direction))
+    values = [test.evaluate(system, x, t) for test in tests]
+    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock)
+    h = settings.step
+    while len(branch.points) <= settings.max_steps:
+        clock = time.perf_counter()
+        guess = x.copy().axpy(h, t)
+        result = correct(system, guess, t, system.dot(t, guess), **settings.newton)
+        guess.destroy()
+        if result.converged:
+            new_t = tangent(system, t)
+            if system.dot(new_t, t) <= 0:  # turned back: a jump to another branch; retry smaller
+                result = type(result)(result.state, result.iterations, False, "tangent reversed")
+        if not result.converged:
+            h *= settings.shrink
+            log.info("step failed at %s = %.10g (%s); step -> %.3g", name, x.p, result.reason, h)
+            if h < settings.min_step:
+                branch.stop_reason = "minimum step"
+                branch.last, branch.last_tangent = x, t
+                raise ConvergenceError(
+                    f"continuation in {name} stopped at {name} = {x.p:.12g} after {len(branch.points)} points: "
+                    f"step below min_step = {settings.min_step:g} ({result.reason})")
+            continue
+        y, iterations, step = result.state, result.iterations, h
+        leaving = not lo <= y.p <= hi
+        if leaving:
+            bound = hi if y.p > hi else lo
+            weight = (bound - x.p) / (y.p - x.p)
+            guess = x.copy().scale(1.0 - weight).axpy(weight, y)
+            at_bound = correct(system, guess, e_p, bound, **settings.newton)
+            if at_bound.converged:
+                y, iterations = at_bound.state, at_bound.iterations
+                new_t = tangent(system, t)
+                step = float(np.sign(h)) * system.norm(guess.axpy(-1.0, x))  # arclength to the bound, nearly
+            else:  # the branch turns before the bound: keep the point outside
+                leaving = True
+        new_values = [test.evaluate(system, y, new_t) for test in tests]
+        for test, before, after in zip(tests, values, new_values):
+            if before * after < 0:
+                _event(system, branch, writer, test, x, t, step, before, after, settings, keep_event_states)
+        system.load(y)
+        seconds = time.perf_counter() - clock
+        _accept(system, branch, writer, y, new_t, iterations, step, seconds)
+        x, t, values = y, new_t, new_values
+        if leaving:
+            branch.stop_reason = "parameter bound"
+            break
+        if iterations <= settings.easy_iterations:
+            h = min(h * settings.grow, settings.max_step)
+    else:
+        branch.stop_reason = "max_steps"
+    branch.last, branch.last_tangent = x, t
+
+
+def _accept(system, branch, writer, x, t, iterations, step, seconds):
+    record = point_record(system, x)
+    point = Point(len(branch.points), record["parameters"], record["scalars"], record["functionals"], iterations, step,
+                  t.p, seconds)
+    branch.points.append(point)
+    writer.write({"type": "point", "continued": system.parameter, **asdict(point)})
+    log.debug("point %d: %s = %.12g (%d Newton iterations, step %.3g)", point.index, system.parameter, x.p, iterations, step)
+
+
+def _event(system, branch, writer, test, x, t, step, before, after, settings, keep):
+    state, tan, solves = locate(system, x, t, step, test, before, after, settings.event_tolerance,
+                                newton=settings.newton)
+    record = point_record(system, state)
+    event = Event(test.kind, test.name, len(branch.points) - 1, system.parameter, state.p, record, solves,
+                  state if keep else None, tan if keep else None)
+    branch.events.append(event)
+    writer.write({"type": "event", "kind": event.kind, "test": event.test, "after_point": event.index,
+                  "continued": system.parameter, "value": event.value, **record})
+    log.info("%s at %s = %.12g", event.kind, system.parameter, event.value)

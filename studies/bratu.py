@@ -1,0 +1,41 @@
+"""The Bratu problem u'' + lambda exp(u) = 0, u = 0 on the boundary, as an engine problem.
+
+Shared by the verification study, the benchmark and the tests. The 1D fold is at
+lambda* = 3.513830719125161 on (0, 1); the 2D fold on the unit square at lambda* ~ 6.80812.
+"""
+from __future__ import annotations
+
+import numpy as np
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from bifurcation import _compat
+from bifurcation.problem import BifurcationProblem
+
+__all__ = ["bratu_problem", "LAMBDA_1D"]
+
+LAMBDA_1D = 3.513830719125161  # fold of 1D Bratu on (0, 1), from the exact solution
+
+
+def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD, lam: float = 0.0) -> BifurcationProblem:
+    """Bratu on the unit interval (dim 1, `cells` cells) or square (dim 2, cells x cells), P`degree`.
+
+    Functionals: `u_mean` = int u dx and `u_l2sq` = int u^2 dx.
+    """
+    if dim == 1:
+        domain = mesh.create_unit_interval(comm, cells)
+    else:
+        domain = mesh.create_unit_square(comm, cells, cells, mesh.CellType.triangle)
+    V = _compat.function_space(domain, ("Lagrange", degree))
+    u, v = fem.Function(V), ufl.TestFunction(V)
+    lam_c = fem.Constant(domain, PETSc.ScalarType(lam))
+    F = (ufl.inner(ufl.grad(u), ufl.grad(v)) - lam_c * ufl.exp(u) * v) * ufl.dx
+    tdim = domain.topology.dim
+    domain.topology.create_connectivity(tdim - 1, tdim)
+    facets = mesh.exterior_facet_indices(domain.topology)
+    dofs = fem.locate_dofs_topological(V, tdim - 1, facets)
+    bc = fem.dirichletbc(PETSc.ScalarType(0.0), dofs, V)
+    functionals = {"u_mean": u * ufl.dx, "u_l2sq": u * u * ufl.dx}
+    return BifurcationProblem(F, u, {"lambda": lam_c}, bcs=[bc], functionals=functionals)
