@@ -39,7 +39,8 @@ class ContinuationSettings:
     min_step        below this the run stops with ConvergenceError
     max_step        the step never grows beyond this
     grow, shrink    step factors after an easy step / a failed step
-    easy_iterations a step converged in at most this many Newton iterations is easy
+    easy_iterations a step converged in at most this many Newton iterations is easy (the
+                    next step grows); hard_iterations: at least this many, and the next shrinks
     max_steps       stop after this many accepted points (after the first)
     direction       +1 or -1: the initial sign of dp/ds
     newton_max_iterations, newton_step_tolerance   corrector: stop when the weighted
@@ -55,6 +56,7 @@ class ContinuationSettings:
     grow: float = 1.5
     shrink: float = 0.5
     easy_iterations: int = 3
+    hard_iterations: int = 6
     max_steps: int = 200
     direction: int = 1
     newton_max_iterations: int = 10
@@ -76,7 +78,7 @@ class ContinuationSettings:
             raise InputError(f"continuation grow = {self.grow} must be >= 1 and shrink = {self.shrink} in (0, 1)")
         if self.direction not in (1, -1):
             raise InputError(f"continuation direction = {self.direction!r} must be +1 or -1")
-        for name in ("easy_iterations", "max_steps", "newton_max_iterations"):
+        for name in ("easy_iterations", "hard_iterations", "max_steps", "newton_max_iterations"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"continuation setting {name} must be a positive integer")
 
@@ -248,6 +250,8 @@ def _run(system, branch, bounds, settings, tests, writer, keep_event_states):
             break
         if iterations <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
+        elif iterations >= settings.hard_iterations:
+            h = max(h * settings.shrink, settings.min_step)
     else:
         branch.stop_reason = "max_steps"
     branch.last, branch.last_tangent = x, t
