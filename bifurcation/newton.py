@@ -54,6 +54,9 @@ def linear_solver(A: PETSc.Mat, prefix: str, tdim: int) -> PETSc.KSP:
     pc.setFactorSolverType(choice["pc_factor_mat_solver_type"])
     if "pc_factor_mat_ordering_type" in choice:
         pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
+        # J is singular exactly at folds (and, with bordering, at other singular points of the
+        # field block): only an exactly zero pivot is an error, the refinement step copes with tiny ones.
+        pc.setFactorPivot(zeropivot=0.0)
     ksp.setOperators(A)
     ksp.setFromOptions()
     return ksp
@@ -96,7 +99,7 @@ class LinearSystem:
     """
 
     def __init__(self, problem: BifurcationProblem, parameter: str, prefix: str = "bif_corrector_",
-                 field_weight: float = 1.0):
+                 field_weight: float = 1.0, refine: int = 1):
         self.problem, self.parameter = problem, parameter
         self.m = problem.n_scalars
         self.A = _compat.create_matrix(problem.jacobian)
@@ -107,6 +110,7 @@ class LinearSystem:
         self.G = np.zeros(self.m)
         self.D = np.zeros((self.m, self.m + 1))  # [dG/ds | dG/dp]
         self.weight = field_weight / problem.size()
+        self.refine = refine
         self.ksp = linear_solver(self.A, prefix, problem.u.function_space.mesh.topology.dim)
         self._Z = None
         self.counts = {"assemble_J": 0, "assemble_F": 0, "factor": 0, "solve": 0}
@@ -211,6 +215,32 @@ class LinearSystem:
         <row, (du, ds, dp)> = h (row weighted like `dot`). Without the parameter, dp = 0 and
         the system is the Jacobian of (F, G) in (u, s) alone.
         """
+        solution = self._eliminate(row, f, g, h, with_parameter)
+        for _ in range(self.refine):
+            # One step of iterative refinement makes block elimination stable even where J is
+            # nearly singular (Govaerts & Pryce, 1993): solve again for the residual of the full system.
+            r_f, r_g, r_h = self._bordered_residual(solution, row, f, g, h, with_parameter)
+            correction = self._eliminate(row, r_f, r_g, r_h, with_parameter)
+            solution.axpy(1.0, correction)
+            correction.destroy()
+            r_f.destroy()
+        return solution
+
+    def _bordered_residual(self, x: State, row, f, g, h, with_parameter):
+        m = self.m
+        r = f.copy()
+        Jx = f.duplicate()
+        self.A.mult(x.u, Jx)
+        r.axpy(-1.0, Jx)
+        Jx.destroy()
+        y = np.append(x.s, x.p) if with_parameter else x.s
+        for j in range(len(y)):
+            r.axpy(-y[j], self.cols[j])
+        r_g = np.array([g[i] - self.G_u[i].dot(x.u) - self.D[i, : len(y)] @ y for i in range(m)])
+        r_h = h - self.dot(row, x) if with_parameter else 0.0
+        return r, r_g, r_h
+
+    def _eliminate(self, row, f, g, h, with_parameter) -> State:
         m = self.m
         Z = self._columns()
         k = m + 1 if with_parameter else m

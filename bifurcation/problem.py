@@ -83,7 +83,7 @@ class BifurcationProblem:
         self.G_s = np.array([[self._form(("G_s", j, k), lambda g=g, c=c: diff_constant(g, c))
                               for k, c in enumerate(self.scalars.values())] for j, g in enumerate(self.constraints)],
                             dtype=object).reshape(len(self.constraints), len(self.scalars))
-        self.F_s = [self._form(("F_s", k), lambda c=c: diff_constant(self.residual, c)) for c in self.scalars.values()]
+        self.F_s = [self._form(("F_s", k), lambda c=c: diff_constant(self.residual, c)) for k, c in enumerate(self.scalars.values())]
 
     @property
     def scalar_names(self) -> list[str]:

@@ -1,0 +1,98 @@
+"""The `homogeneous-branch` subcommand: the homogeneous granular branch continued by the engine."""
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from bifurcation.cli import Command, Report, number
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.errors import InputError
+from forms.commands import add_model_options, model_from_args
+from forms.homogeneous_branch import homogeneous_problem, spinodal_test
+from forms.parameters import ALLOWED_RANGES, ParameterError
+
+__all__ = ["COMMANDS"]
+
+log = logging.getLogger(__name__)
+STREAM = "homogeneous-branch.jsonl"
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--param", choices=("f", "gamma"), default="f",
+                        help="continuation parameter: filling fraction f (at fixed --gamma) or Gamma (at fixed --f)")
+    parser.add_argument("--start", type=number("0 < f < 1, or gamma > gamma1"), metavar="X",
+                        help="first value of the parameter (default 0.05 for f, gamma1 + 0.05 for gamma)")
+    parser.add_argument("--stop", type=number("0 < f < 1, or gamma > gamma1"), metavar="X",
+                        help="last value of the parameter (default 0.99 for f, 3 for gamma)")
+    parser.add_argument("--f", type=number(ALLOWED_RANGES["f"]), default=0.5, metavar="F",
+                        help=f"fixed filling fraction with --param gamma, {ALLOWED_RANGES['f']} (default 0.5)")
+    parser.add_argument("--step", type=number("0 < step <= 0.5"), default=0.02, metavar="H",
+                        help="initial arclength step (default 0.02)")
+    parser.add_argument("--max-steps", type=int, default=500, metavar="N", help="at most N points (default 500)")
+    add_model_options(parser)
+
+
+def _check(name: str, value: float, params) -> None:
+    if name == "f" and not 0 < value < 1:
+        raise InputError(f"--start/--stop {value!r} is outside the allowed range: 0 < f < 1")
+    if name == "gamma" and not value > params.gamma1:
+        raise InputError(f"--start/--stop {value!r} is outside the allowed range: gamma > gamma1 = {params.gamma1:g}")
+
+
+def _run(args: argparse.Namespace) -> Report:
+    params = model_from_args(args)
+    name = args.param
+    start = args.start if args.start is not None else (0.05 if name == "f" else params.gamma1 + 0.05)
+    stop = args.stop if args.stop is not None else (0.99 if name == "f" else 3.0)
+    for value in (start, stop):
+        _check(name, value, params)
+    if start == stop:
+        raise InputError("--start and --stop must differ")
+    if not 0 < args.step <= 0.5:
+        raise InputError(f"--step {args.step!r} is outside the allowed range: 0 < step <= 0.5")
+    if args.max_steps < 1:
+        raise InputError(f"--max-steps {args.max_steps!r} is outside the allowed range: N >= 1")
+    f, gamma = (start, params.gamma) if name == "f" else (args.f, start)
+    try:
+        problem = homogeneous_problem(params, f, gamma)
+    except ParameterError as error:
+        raise InputError(error.for_option(f"--{error.name}")) from None
+    settings = ContinuationSettings(step=args.step, max_step=max(args.step, 0.2), max_steps=args.max_steps,
+                                    direction=1 if stop > start else -1)
+    stream = None if args.out is None else Path(args.out) / STREAM
+    log.info("homogeneous branch in %s from %g to %g%s", name, start, stop, f" (streaming to {stream})" if stream else "")
+    branch = continuation(problem, name, (start, stop), settings, events=[spinodal_test(name)], stream=stream)
+    points = [{"f": point.parameters["f"], "gamma": point.parameters["gamma"], "p": point.functionals["p"],
+               "T_h": point.functionals["T_h"], "E_v": point.functionals["E_v"],
+               "newton_iterations": point.newton_iterations, "step": point.step} for point in branch.points]
+    special = [{"kind": event.kind, "f": event.record["parameters"]["f"], "gamma": event.record["parameters"]["gamma"],
+                "p": event.record["functionals"]["p"]} for event in branch.events]
+    data = {"param": name, "start": start, "stop": stop, "points": points, "special": special,
+            "stop_reason": branch.stop_reason, "preset": args.preset, "params": params.as_dict(),
+            "stream": None if stream is None else str(stream)}
+    fixed = f"Gamma = {params.gamma:g}" if name == "f" else f"f = {args.f:g}"
+    lines = [f"homogeneous branch in {name} from {start:g} to {stop:g} at {fixed}: {len(points)} points ({branch.stop_reason})"]
+    lines += [f"  {s['kind']}: f = {s['f']:.12g}, Gamma = {s['gamma']:.12g}, p = {s['p']:.12g}" for s in special]
+    if not special:
+        lines.append("  no spinodal in this range")
+    return Report("\n".join(lines), data, {"homogeneous-branch.png": lambda path: _plot(data, path)})
+
+
+def _plot(data: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6.0, 4.2), layout="constrained")
+    axes = figure.subplots()
+    x = [point[data["param"]] for point in data["points"]]
+    axes.plot(x, [point["p"] for point in data["points"]], "C0.-", ms=3, lw=1, label="homogeneous branch")
+    for s in data["special"]:
+        axes.plot([s[data["param"]]], [s["p"]], "kD", label=f"{s['kind']}: {data['param']} = {s[data['param']]:.6g}")
+    axes.set_xlabel({"f": r"filling fraction $f$", "gamma": r"$\Gamma$"}[data["param"]])
+    axes.set_ylabel(r"pressure $p$")
+    axes.legend()
+    figure.savefig(path, format="png", dpi=120)
+
+
+COMMANDS = [Command("homogeneous-branch", "homogeneous branch continued in f or Gamma, spinodal located",
+                    _arguments, _run)]

@@ -1,0 +1,91 @@
+"""The engine's own contract: settings, streamed output, failure after the points are on disk, derivatives."""
+import json
+
+import numpy as np
+import pytest
+import ufl
+
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.events import Fold
+from bifurcation.newton import LinearSystem
+from bifurcation.problem import diff_constant
+from studies.bratu import bratu_problem
+
+
+@pytest.mark.parametrize("bad", [dict(step=0.0), dict(step=2.0, max_step=1.0), dict(direction=0), dict(shrink=1.0),
+                                 dict(max_steps=0), dict(event_tolerance=float("nan"))])
+def test_bad_settings_are_input_errors(bad):
+    with pytest.raises(InputError):
+        ContinuationSettings(**bad)
+
+
+def test_start_outside_the_range_is_an_input_error():
+    with pytest.raises(InputError, match="outside the continuation range"):
+        continuation(bratu_problem(10, lam=5.0), "lambda", (0.0, 4.0))
+    with pytest.raises(InputError, match="unknown parameter"):
+        continuation(bratu_problem(10), "mu", (0.0, 4.0))
+
+
+def test_parameter_derivative_is_exact():
+    # d/dlambda of the Bratu residual is -exp(u) v dx: assembled both ways at a non-trivial u.
+    from dolfinx import fem
+    import dolfinx.fem.petsc as fp
+
+    problem = bratu_problem(30, lam=2.0)
+    problem.u.interpolate(lambda x: np.sin(np.pi * x[0]))
+    v = ufl.TestFunction(problem.u.function_space)
+    by_engine = fp.assemble_vector(fem.form(diff_constant(problem.residual, problem.parameters["lambda"])))
+    by_hand = fp.assemble_vector(fem.form(-ufl.exp(problem.u) * v * ufl.dx))
+    by_engine.axpy(-1.0, by_hand)
+    assert by_engine.norm() < 1e-15 * by_hand.norm()
+
+
+def test_bordered_solve_against_a_dense_solve():
+    # Block elimination with one factorisation of J against numpy on the assembled bordered matrix.
+    problem = bratu_problem(12, lam=2.0)
+    problem.u.interpolate(lambda x: x[0] * (1 - x[0]))
+    system = LinearSystem(problem, "lambda")
+    system.load(system.state())
+    system.residual()
+    system.jacobian()
+    n = system.A.getSize()[0]
+    J = system.A.getValues(range(n), range(n))
+    B = system.cols[0].array.copy()
+    row = system.state()
+    row.u.array[:] = np.linspace(1, 2, row.u.array.size)
+    row.p = 0.7
+    f = system.b.copy()
+    out = system.solve(row, f, np.zeros(0), 0.3)
+    M = np.block([[J, B[:, None]], [system.weight * row.u.array[None, :], np.array([[row.p]])]])
+    expected = np.linalg.solve(M, np.concatenate([f.array, [0.3]]))
+    assert np.allclose(np.concatenate([out.u.array, [out.p]]), expected, rtol=1e-12, atol=1e-14)
+
+
+def test_points_are_streamed_as_they_are_found(tmp_path):
+    stream = tmp_path / "branch.jsonl"
+    branch = continuation(bratu_problem(40, lam=1.0), "lambda", (0.5, 4.0), ContinuationSettings(step=0.2, max_steps=30),
+                          events=[Fold()], stream=stream)
+    records = [json.loads(line) for line in stream.read_text().splitlines()]
+    points = [r for r in records if r["type"] == "point"]
+    events = [r for r in records if r["type"] == "event"]
+    assert [p["parameters"]["lambda"] for p in points] == list(branch.values("lambda"))
+    assert [p["newton_iterations"] for p in points] == [p.newton_iterations for p in branch.points]
+    assert all(p["step"] > 0 for p in points[1:]) and "u_mean" in points[0]["functionals"]
+    assert [e["kind"] for e in events] == ["fold"] and events[0]["value"] == branch.events[0].value
+    assert records[-1]["type"] == "end" and records[-1]["stop_reason"] == branch.stop_reason
+
+
+def test_failure_below_the_minimum_step_keeps_the_streamed_points(tmp_path):
+    # A step that may not shrink (min_step close to it) and a 4-iteration Newton cannot turn the
+    # fold: the run must stop with ConvergenceError naming where, after the points before it are on disk.
+    stream = tmp_path / "branch.jsonl"
+    settings = ContinuationSettings(step=1.0, min_step=0.9, max_step=1.0, newton_max_iterations=4,
+                                    newton_step_tolerance=1e-6)
+    with pytest.raises(ConvergenceError, match=r"stopped at lambda = .* after \d+ points") as error:
+        continuation(bratu_problem(40, lam=1.0), "lambda", (0.5, 4.0), settings, stream=stream)
+    records = [json.loads(line) for line in stream.read_text().splitlines()]
+    points = [r for r in records if r["type"] == "point"]
+    assert len(points) >= 1 and records[-1] == {**records[-1], "type": "end", "stop_reason": "minimum step"}
+    assert f"after {len(points)} points" in str(error.value)
+    assert f"{points[-1]['parameters']['lambda']:.12g}" in str(error.value)
