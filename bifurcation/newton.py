@@ -33,6 +33,7 @@ __all__ = ["State", "LinearSystem", "NewtonResult", "correct", "linear_solver", 
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
+DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense bordered system
 
 
 def default_solver(comm, tdim: int) -> dict:
@@ -111,6 +112,11 @@ class LinearSystem:
         self.D = np.zeros((self.m, self.m + 1))  # [dG/ds | dG/dp]
         self.weight = field_weight / problem.size()
         self.refine = refine
+        # Tiny serial systems (0D problems on one cell) are solved densely with LAPACK's pivoting:
+        # there block elimination gains nothing, and a nearly singular field block (a fold in the
+        # field alone, bordered away by a scalar unknown) would cost it digits.
+        self.dense = problem.comm.size == 1 and problem.size() <= DENSE_LIMIT
+        self._J = None
         self.ksp = linear_solver(self.A, prefix, problem.u.function_space.mesh.topology.dim)
         self._Z = None
         self.counts = {"assemble_J": 0, "assemble_F": 0, "factor": 0, "solve": 0}
@@ -183,8 +189,12 @@ class LinearSystem:
             self.D[j, : self.m] = [self._scalar(form) for form in p.G_s[j]]
             self.D[j, self.m] = self._scalar(self.G_p[j])
         assembled = time.perf_counter()
-        self.ksp.setOperators(self.A)
-        self.ksp.setUp()
+        if self.dense:
+            n = self.A.getSize()[0]
+            self._J = self.A.getValues(range(n), range(n))
+        else:
+            self.ksp.setOperators(self.A)
+            self.ksp.setUp()
         self.seconds["assemble"] += assembled - started
         self.seconds["factor"] += time.perf_counter() - assembled
         self._Z = None
@@ -215,6 +225,8 @@ class LinearSystem:
         <row, (du, ds, dp)> = h (row weighted like `dot`). Without the parameter, dp = 0 and
         the system is the Jacobian of (F, G) in (u, s) alone.
         """
+        if self.dense:
+            return self._dense(row, f, g, h, with_parameter)
         solution = self._eliminate(row, f, g, h, with_parameter)
         for _ in range(self.refine):
             # One step of iterative refinement makes block elimination stable even where J is
@@ -225,6 +237,31 @@ class LinearSystem:
             correction.destroy()
             r_f.destroy()
         return solution
+
+    def _dense(self, row, f, g, h, with_parameter) -> State:
+        m, n = self.m, self._J.shape[0]
+        k = m + 1 if with_parameter else m
+        M = np.zeros((n + k, n + k))
+        M[:n, :n] = self._J
+        for j in range(k):
+            M[:n, n + j] = self.cols[j].getArray(readonly=True)[:n]
+        for i in range(m):
+            M[n + i, :n] = self.G_u[i].getArray(readonly=True)[:n]
+        M[n:n + m, n:] = self.D[:, :k]
+        rhs = np.concatenate([f.getArray(readonly=True)[:n], g, [h] if with_parameter else []])
+        if with_parameter:
+            M[n + m, :n] = self.weight * row.u.getArray(readonly=True)[:n]
+            M[n + m, n:n + m] = row.s
+            M[n + m, n + m] = row.p
+        try:
+            y = np.linalg.solve(M, rhs)
+        except np.linalg.LinAlgError as error:
+            raise np.linalg.LinAlgError(f"singular bordered system ({error})") from None
+        self.counts["solve"] += 1
+        u = f.duplicate()
+        u.getArray()[:n] = y[:n]
+        u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return State(u, y[n:n + m], y[n + m] if with_parameter else 0.0)
 
     def _bordered_residual(self, x: State, row, f, g, h, with_parameter):
         m = self.m

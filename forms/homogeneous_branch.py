@@ -6,12 +6,14 @@ close packing), with the normalised imbalance (loss - gain)/(loss + gain) of the
 temperature as residual (same zero set as Phi, bounded by 1 in size). Two formulations:
 
 * `unknown="P"` (default): q = ln P is a global scalar unknown bordered by the mass
-  constraint f (1 + eps) - 1 = 0, and f and Gamma are parameters. Continued in f the
+  constraint f eps / (1 - f) - 1 = 0 (relative, so that eps = (1 - f)/f holds to round-off
+  relative to eps even at eps = 1e-6), and f and Gamma are parameters. Continued in f the
   spinodal (dp/df = 0) is an extremum of the functional p; continued in Gamma at fixed f
   it is a zero of the sensitivity dp/df. Both are events of kind `spinodal`.
-* `unknown="f"`: ln P is a parameter and f a functional; the spinodal is then a fold.
+* `unknown="f"`: ln P is a parameter and f the functional `filling`; the spinodal is then a fold.
 
-Functionals (per unit volume of the single cell): p, T_h, E_v, f.
+Functionals (per unit volume of the single cell): p, T_h, E_v, eps = zeta - 1 and
+filling = 1/zeta (= f, computed from the field).
 """
 from __future__ import annotations
 
@@ -61,12 +63,13 @@ def homogeneous_problem(params: ModelParameters, f: float, gamma: float | None =
         "p": P * dx,
         "T_h": cl.temperature(eps, P) * dx,
         "E_v": cl.sqrt_vertical_energy(eps, P, k) ** 2 * dx,
-        "f": 1 / (1 + eps) * dx,
+        "filling": 1 / (1 + eps) * dx,
+        "eps": eps * dx,
     }
     if unknown == "P":
         f_c = constant(f)
         return BifurcationProblem(residual, w, {"f": f_c, "gamma": gamma_c}, scalars={"lnP": lnP},
-                                  constraints=[(f_c * eps - (1 - f_c)) * dx], functionals=functionals)
+                                  constraints=[(f_c * eps / (1 - f_c) - 1) * dx], functionals=functionals)
     return BifurcationProblem(residual, w, {"lnP": lnP, "gamma": gamma_c}, functionals=functionals)
 
 

@@ -5,18 +5,25 @@ filling fraction f the uniform steady state of Eqs. (4)-(5) fixes the pressure p
 The paper's observation is that p(f) has a maximum: beyond it dp/df < 0, a negative
 compressibility, and the uniform state is unstable (the bulk spinodal). The study
 
-* computes p(f) from dilute gas to f = 1 - 1e-6, near close packing;
+* continues the homogeneous branch p(f) with the continuation engine (pseudo-arclength in f,
+  the pressure a bordered scalar unknown, see forms/homogeneous_branch.py) from dilute gas
+  to f = 1 - 1e-6, near close packing, and checks every point against the residuals of
+  Eqs. (4)-(5) evaluated term by term;
+* locates the spinodal on the branch as an event, the extremum of p, to 1e-10 in f: it is
+  located by the engine, not read off a grid;
 * computes dp/df by implicit differentiation of Phi(1/f; P) = 0 (complex-step partial
-  derivatives of the same closures), and checks it against a central finite difference
-  of p(f);
-* locates the end(s) of the negative-compressibility interval as roots of dp/df, marks
-  that interval and the maximum of p in the plot (the paper's dashed line).
+  derivatives of the same closures, the independent 0D code), checks it against a central
+  finite difference of p(f), and compares the roots of dp/df (the 0D code's
+  negative-compressibility interval) with the engine's spinodal.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from forms.homogeneous import homogeneous_state, negative_compressibility, pressure_slope
+from bifurcation.continuation import ContinuationSettings, continuation
+from forms import closures as cl
+from forms.homogeneous import balance_residuals, homogeneous_state, negative_compressibility, pressure_slope
+from forms.homogeneous_branch import homogeneous_problem, spinodal_test
 from forms.parameters import preset
 from studies._common import run_study
 
@@ -25,29 +32,40 @@ GAMMA = 0.9
 
 def compute(points: int = 400) -> dict:
     params = preset("fig2", gamma=GAMMA)
-    # Uniform in f for the body of the curve, geometric towards close packing.
-    f = np.unique(np.concatenate([np.linspace(1e-3, 0.99, points), 1.0 - np.geomspace(1e-2, 1e-6, points // 4)]))
-    state = homogeneous_state(params, f)
-    slope = pressure_slope(params, f, state=state)
+    # The branch from f = 1e-3 to 1 - 1e-6; the arclength step (in ln(zeta - 1), ln P and f)
+    # is capped so that about `points` points are accepted.
+    settings = ContinuationSettings(step=0.01, max_step=min(0.5, 25.0 / points), max_steps=20 * points)
+    branch = continuation(homogeneous_problem(params, 1e-3, GAMMA), "f", (1e-3, 1.0 - 1e-6), settings,
+                          events=[spinodal_test("f")])
+    f, p = branch.values("f"), branch.values("p")
+    # The residuals at the engine's states (zeta - 1 of the field itself: near close packing
+    # the double f cannot resolve eps = (1 - f)/f to better than 1e-16/(1 - f) relative).
+    eps = branch.values("eps")
+    k = cl.Coefficients.from_parameters(params, GAMMA)
+    residuals = np.maximum(*balance_residuals(eps, branch.values("T_h"), branch.values("E_v"), k))
+    slope = pressure_slope(params, f)
     # Second method for the slope: central differences with a step relative to the
     # distance from the ends of (0, 1); error ~ h^2 p''', measured against max |dp/df|.
     h = 1e-4 * np.minimum(f, 1.0 - f)
     finite_difference = (homogeneous_state(params, f + h).p - homogeneous_state(params, f - h).p) / (2 * h)
     slope_error = np.max(np.abs(finite_difference - slope)) / np.abs(slope).max()
     intervals = negative_compressibility(params, GAMMA)
-    spinodal = intervals[0][0] if intervals else None
-    peak = homogeneous_state(params, spinodal) if spinodal is not None else None
+    spinodal = branch.events_of("spinodal")
+    peak = {"f": spinodal[0].value, "p": spinodal[0].record["functionals"]["p"]} if spinodal else None
     return {
         "preset": "fig2",
         "params": params.as_dict(),
         "gamma": GAMMA,
         "f": f,
-        "p": state.p,
+        "p": p,
         "dp_df": slope,
-        "max_residual": float(state.residual.max()),
+        "max_residual": float(residuals.max()),
         "slope_vs_finite_difference": float(slope_error),
         "negative_compressibility": [{"f_start": a, "f_stop": b} for a, b in intervals],
-        "p_max": None if peak is None else {"f": spinodal, "p": float(peak.p)},
+        "p_max": peak,
+        "spinodal_engine_minus_0d": None if peak is None or not intervals else peak["f"] - intervals[0][0],
+        "branch": {"points": len(f), "newton_iterations": int(sum(pt.newton_iterations for pt in branch.points)),
+                   "stop_reason": branch.stop_reason},
     }
 
 

@@ -34,10 +34,10 @@ def test_spinodal_is_a_fold_with_the_pressure_as_parameter():
     lnP = problem.get_parameter("lnP")
     branch = continuation(problem, "lnP", (lnP, lnP + 3), ContinuationSettings(step=0.02), events=[spinodal_test("lnP", "f")])
     (event,) = branch.events
-    assert abs(event.record["functionals"]["f"] - SPINODAL) < 1e-10
+    assert abs(event.record["functionals"]["filling"] - SPINODAL) < 1e-10
     # p(f) has its maximum there: past the fold P falls while f keeps rising
     assert np.all(np.diff(branch.values("lnP")[event.index + 1:]) < 0)
-    assert np.all(np.diff(branch.values("f")) > 0)
+    assert np.all(np.diff(branch.values("filling")) > 0)
 
 
 def test_spinodal_in_gamma_at_fixed_f():

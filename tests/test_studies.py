@@ -40,5 +40,5 @@ def test_fig2_negative_compressibility(tmp_path):
     i = np.argmax(p)
     assert f[i - 1] < peak["f"] < f[i + 1] and peak["p"] >= p.max()
     (interval,) = data["negative_compressibility"]
-    assert interval["f_start"] == peak["f"]
+    assert abs(interval["f_start"] - peak["f"]) < 1e-10  # the engine's event against the 0D root of dp/df
     assert np.all(np.asarray(data["dp_df"])[f > peak["f"]] < 0)
