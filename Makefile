@@ -54,6 +54,7 @@ test-mpi: deps $(INSTALLED)
 
 bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous
+	$(PYTHON) -m studies.bench_continuation
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)

@@ -26,7 +26,7 @@ from bifurcation.events import Event, TestFunction, functional_value, locate, ta
 from bifurcation.newton import LinearSystem, State, correct
 from bifurcation.problem import BifurcationProblem
 
-__all__ = ["ContinuationSettings", "Point", "Branch", "JsonLines", "continuation", "point_record"]
+__all__ = ["ContinuationSettings", "Point", "Branch", "JsonLines", "continuation", "point_record", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +182,7 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
     branch = Branch(parameter)
     started = time.perf_counter()
     try:
-        _run(system, branch, (lo, hi), settings, list(events), writer, keep_event_states)
+        run(system, branch, (lo, hi), settings, list(events), writer, keep_event_states)
     finally:
         branch.counts = dict(system.counts)
         branch.seconds = {**system.seconds, "total": time.perf_counter() - started}
@@ -193,7 +193,8 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
     return branch
 
 
-def _run(system, branch, bounds, settings, tests, writer, keep_event_states):
+def run(system, branch, bounds, settings, tests, writer, keep_event_states) -> None:
+    """The continuation loop on any system with the `newton.LinearSystem` interface, from its loaded state."""
     lo, hi = bounds
     name = system.parameter
     e_p = _unit(system, "p")
@@ -203,6 +204,7 @@ def _run(system, branch, bounds, settings, tests, writer, keep_event_states):
         raise ConvergenceError(f"first point at {name} = {system.problem.get_parameter(name):.12g}: {first.reason}")
     x, t = first.state, tangent(system, _unit(system, "p", settings.direction))
     values = [test.evaluate(system, x, t) for test in tests]
+    scale = [abs(value) for value in values]  # largest |test value| so far
     _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock)
     h = settings.step
     while len(branch.points) <= settings.max_steps:
@@ -238,12 +240,15 @@ def _run(system, branch, bounds, settings, tests, writer, keep_event_states):
             else:  # the branch turns before the bound: keep the point outside
                 leaving = True
         new_values = [test.evaluate(system, y, new_t) for test in tests]
-        for test, before, after in zip(tests, values, new_values):
-            if before * after < 0:
+        scale = [max(a, abs(b)) for a, b in zip(scale, new_values)]
+        for test, before, after, largest in zip(tests, values, new_values, scale):
+            if before * after < 0 and min(abs(before), abs(after)) > test.noise * largest:
                 _event(system, branch, writer, test, x, t, step, before, after, settings, keep_event_states)
         system.load(y)
         seconds = time.perf_counter() - clock
         _accept(system, branch, writer, y, new_t, iterations, step, seconds)
+        if hasattr(system, "accepted"):
+            system.accepted()
         x, t, values = y, new_t, new_values
         if leaving:
             branch.stop_reason = "parameter bound"

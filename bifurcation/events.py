@@ -64,9 +64,15 @@ def tangent(system: LinearSystem, orientation: State) -> State:
 
 @dataclass(frozen=True)
 class TestFunction:
+    """kind names the event; evaluate(system, state, tangent) -> float; a sign change between two
+    points counts only if both values exceed `noise` times the largest |value| seen on the branch
+    (a test function that decays into round-off, e.g. a fold curve running into a singular limit,
+    would otherwise change sign at random)."""
+
     kind: str
     evaluate: Callable[[LinearSystem, State, State], float] = field(compare=False)
     name: str = ""
+    noise: float = 0.0
 
 
 def Fold(kind: str = "fold") -> TestFunction:

@@ -218,17 +218,19 @@ class LinearSystem:
             self._Z = [self._solve(col, col.duplicate()) for col in self.cols]
         return self._Z
 
-    def solve(self, row: State | None, f: PETSc.Vec, g: np.ndarray, h: float = 0.0, with_parameter: bool = True) -> State:
+    def solve(self, row: State | None, f: PETSc.Vec, g: np.ndarray, h: float = 0.0, with_parameter: bool = True,
+              refine: int | None = None) -> State:
         """Solve the bordered system; returns (du, ds, dp) as a State.
 
         Rows: J du + F_s ds + F_p dp = f;  G_u.du + G_s ds + G_p dp = g;  and, if with_parameter,
         <row, (du, ds, dp)> = h (row weighted like `dot`). Without the parameter, dp = 0 and
-        the system is the Jacobian of (F, G) in (u, s) alone.
+        the system is the Jacobian of (F, G) in (u, s) alone. `refine` steps of iterative
+        refinement (default self.refine); Newton steps need none, the residual is recomputed anyway.
         """
         if self.dense:
             return self._dense(row, f, g, h, with_parameter)
         solution = self._eliminate(row, f, g, h, with_parameter)
-        for _ in range(self.refine):
+        for _ in range(self.refine if refine is None else refine):
             # One step of iterative refinement makes block elimination stable even where J is
             # nearly singular (Govaerts & Pryce, 1993): solve again for the residual of the full system.
             r_f, r_g, r_h = self._bordered_residual(solution, row, f, g, h, with_parameter)
@@ -349,7 +351,7 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
         f = system.b.copy()
         f.scale(-1.0)
         try:
-            dx = system.solve(row, f, -system.G, target - system.dot(row, x))
+            dx = system.solve(row, f, -system.G, target - system.dot(row, x), refine=0)
         except np.linalg.LinAlgError as error:
             f.destroy()
             return NewtonResult(x, iteration, False, str(error))
@@ -366,3 +368,24 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
             return NewtonResult(x, iteration, False, f"Newton diverging (step {size:.3g} after {previous:.3g})")
         previous = size
     return NewtonResult(x, max_iterations, False, f"no convergence in {max_iterations} Newton iterations")
+
+
+def block_solve(solve, cols, rows, D, f, g, Z=None):
+    """[J B; C^T D] [x; y] = [f; g] by block elimination; `solve(rhs, out)` applies J^{-1} (or J^{-T}).
+
+    cols (B) and rows (C) are lists of PETSc Vecs, D a k x k array, g a length-k array; Z, if given,
+    is the list J^{-1} B (reused across right-hand sides). Returns (x, y).
+    """
+    k = len(cols)
+    Z = Z if Z is not None else [solve(col, col.duplicate()) for col in cols]
+    x = solve(f, f.duplicate())
+    S = np.array(D, dtype=float).reshape(k, k).copy()
+    rhs = np.array(g, dtype=float).copy()
+    for i in range(k):
+        rhs[i] -= rows[i].dot(x)
+        for j in range(k):
+            S[i, j] -= rows[i].dot(Z[j])
+    y = np.linalg.solve(S, rhs) if k else np.zeros(0)
+    for j in range(k):
+        x.axpy(-y[j], Z[j])
+    return x, y

@@ -19,9 +19,11 @@ __all__ = ["bratu_problem", "LAMBDA_1D"]
 LAMBDA_1D = 3.513830719125161  # fold of 1D Bratu on (0, 1), from the exact solution
 
 
-def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD, lam: float = 0.0) -> BifurcationProblem:
+def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD, lam: float = 0.0,
+                  mu: float | None = None) -> BifurcationProblem:
     """Bratu on the unit interval (dim 1, `cells` cells) or square (dim 2, cells x cells), P`degree`.
 
+    With `mu`, a second parameter: u'' + lambda exp(u) + mu = 0 (a uniform source), for fold curves.
     Functionals: `u_mean` = int u dx and `u_l2sq` = int u^2 dx.
     """
     if dim == 1:
@@ -32,10 +34,14 @@ def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD
     u, v = fem.Function(V), ufl.TestFunction(V)
     lam_c = fem.Constant(domain, PETSc.ScalarType(lam))
     F = (ufl.inner(ufl.grad(u), ufl.grad(v)) - lam_c * ufl.exp(u) * v) * ufl.dx
+    parameters = {"lambda": lam_c}
+    if mu is not None:
+        parameters["mu"] = fem.Constant(domain, PETSc.ScalarType(mu))
+        F = F - parameters["mu"] * v * ufl.dx
     tdim = domain.topology.dim
     domain.topology.create_connectivity(tdim - 1, tdim)
     facets = mesh.exterior_facet_indices(domain.topology)
     dofs = fem.locate_dofs_topological(V, tdim - 1, facets)
     bc = fem.dirichletbc(PETSc.ScalarType(0.0), dofs, V)
     functionals = {"u_mean": u * ufl.dx, "u_l2sq": u * u * ufl.dx}
-    return BifurcationProblem(F, u, {"lambda": lam_c}, bcs=[bc], functionals=functionals)
+    return BifurcationProblem(F, u, parameters, bcs=[bc], functionals=functionals)
