@@ -49,3 +49,25 @@ def test_distributed_branch_matches_each_rank_alone(comm):
             and np.allclose(shared.values("u_mean"), alone.values("u_mean"), rtol=1e-9)
             and abs(shared.events[0].value - alone.events[0].value) < 1e-10)
     assert comm.allreduce(bool(same), op=MPI.LAND)
+
+
+@pytest.mark.mpi
+def test_distributed_fold_curve_matches_each_rank_alone(comm):
+    # Transposed solves and second derivatives under MPI: the fold curve of Bratu with a source.
+    from mpi4py import MPI
+
+    from bifurcation.continuation import ContinuationSettings, continuation
+    from bifurcation.events import Fold
+    from bifurcation.fold_curve import fold_curve
+    from studies.bratu import bratu_problem
+
+    def curve(communicator):
+        problem = bratu_problem(40, lam=1.0, mu=0.0, comm=communicator)
+        fold = continuation(problem, "lambda", (0.5, 4.0), ContinuationSettings(step=0.2), events=[Fold()],
+                            keep_event_states=True).events[0]
+        return fold_curve(problem, fold, "mu", (0.0, 0.3), ContinuationSettings(step=0.1, prefix="bif_fold_"))
+
+    shared, alone = curve(comm), curve(MPI.COMM_SELF)
+    same = (shared.stop_reason == alone.stop_reason == "parameter bound"
+            and abs(shared.values("lambda")[-1] - alone.values("lambda")[-1]) < 1e-10)
+    assert comm.allreduce(bool(same), op=MPI.LAND)
