@@ -1,6 +1,6 @@
 """Benchmark: the continuation engine on Bratu against the loop a FEniCSx user writes by hand.
 
-Cases: 1D Bratu with 1e3 and 1e5 P1 cells, 2D Bratu on a 256 x 256 triangulated square.
+Cases: 1D Bratu with 1e3, 1e4 and 1e5 P1 cells, 2D Bratu on a 256 x 256 triangulated square.
 For each case the engine runs pseudo-arclength steps from lambda = 0 (default solvers: PETSc's
 LU with RCM ordering in 1D, MUMPS in 2D; the first point, which includes the JIT and the
 symbolic factorisation, is not counted). Printed per case: milliseconds per accepted step,
@@ -86,7 +86,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=5 if quick else 10)
     parser.add_argument("--no-2d", action="store_true", help="skip the 256 x 256 case")
     args = parser.parse_args(argv)
-    cases = [("1D Bratu, 1e3 cells", 1000, 1), ("1D Bratu, 1e5 cells", 100000, 1)]
+    cases = [("1D Bratu, 1e3 cells", 1000, 1), ("1D Bratu, 1e4 cells", 10000, 1), ("1D Bratu, 1e5 cells", 100000, 1)]
     if not args.no_2d:
         cases.append(("2D Bratu, 256 x 256", 256, 2))
     results = {}

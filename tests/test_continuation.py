@@ -89,3 +89,26 @@ def test_failure_below_the_minimum_step_keeps_the_streamed_points(tmp_path):
     assert len(points) >= 1 and records[-1] == {**records[-1], "type": "end", "stop_reason": "minimum step"}
     assert f"after {len(points)} points" in str(error.value)
     assert f"{points[-1]['parameters']['lambda']:.12g}" in str(error.value)
+
+
+def test_petsc_options_under_the_prefix_replace_the_default_solver():
+    from petsc4py import PETSc
+
+    options = PETSc.Options()
+    prefix = "bif_test_iterative_"
+    options[f"{prefix}ksp_type"] = "gmres"
+    options[f"{prefix}pc_type"] = "ilu"
+    options[f"{prefix}ksp_rtol"] = 1e-13
+    try:
+        problem = bratu_problem(50, lam=1.0)
+        system = LinearSystem(problem, "lambda", prefix=prefix)
+        assert system.ksp.getType() == "gmres" and system.ksp.getPC().getType() == "ilu"
+        system.destroy()
+        settings = ContinuationSettings(step=0.2, prefix=prefix)
+        iterative = continuation(problem, "lambda", (0.5, 4.0), settings, events=[Fold()]).events[0].value
+    finally:
+        for key in ("ksp_type", "pc_type", "ksp_rtol"):
+            options.delValue(f"{prefix}{key}")
+    direct = continuation(bratu_problem(50, lam=1.0), "lambda", (0.5, 4.0), ContinuationSettings(step=0.2),
+                          events=[Fold()]).events[0].value
+    assert abs(iterative - direct) < 1e-9
