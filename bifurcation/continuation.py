@@ -237,8 +237,11 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states) -> N
                 y, iterations = at_bound.state, at_bound.iterations
                 new_t = tangent(system, t)
                 step = float(np.sign(h)) * system.norm(guess.axpy(-1.0, x))  # arclength to the bound, nearly
-            else:  # the branch turns before the bound: keep the point outside
-                leaving = True
+            else:  # the branch turns before the bound: keep the point outside, refactorised there
+                system.load(y)
+                system.residual()
+                system.jacobian()
+                new_t = tangent(system, t)
         new_values = [test.evaluate(system, y, new_t) for test in tests]
         scale = [max(a, abs(b)) for a, b in zip(scale, new_values)]
         for test, before, after, largest in zip(tests, values, new_values, scale):
