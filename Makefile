@@ -55,6 +55,7 @@ test-mpi: deps $(INSTALLED)
 bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous
 	$(PYTHON) -m studies.bench_phase_diagram
+	$(PYTHON) -m studies.bench_continuation
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)
