@@ -86,8 +86,25 @@ def load_commands() -> list[Command]:
     return sorted(commands, key=lambda command: command.name)
 
 
+def petsc_options(tokens: Sequence[str]) -> dict[str, str]:
+    """PETSc options (`-name [value]`, one dash, as in `-bif_corrector_ksp_type gmres`) from the
+    arguments argparse did not know; anything else there, such as a misspelt `--option`, is an error."""
+    options, key = {}, None
+    for token in tokens:
+        is_key = token.startswith("-") and len(token) > 1 and (token[1].isalpha() or token[1] == "_")
+        if is_key:
+            key = token[1:]
+            options[key] = ""
+        elif key is not None and options[key] == "":
+            options[key] = token
+        else:
+            raise InputError(f"unrecognized argument: {token}")
+    return options
+
+
 def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROGRAM, description="Continuation and bifurcation of vibrated granular monolayers.")
+    parser = _Parser(prog=PROGRAM, description="Continuation and bifurcation of vibrated granular monolayers.",
+                     epilog="Arguments with one dash, such as -bif_corrector_ksp_type gmres, go to PETSc's options database.")
     subparsers = parser.add_subparsers(title="subcommands", dest="command", required=True, metavar="SUBCOMMAND")
     for command in commands:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
@@ -116,7 +133,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     root = io.is_root()
     try:
         parser = build_parser(load_commands())
-        args = parser.parse_args(argv)
+        args, unknown = parser.parse_known_args(argv)
+        options = petsc_options(unknown)
+        if options:  # PETSc is imported only when asked for
+            from petsc4py import PETSc
+
+            for key, value in options.items():
+                PETSc.Options().setValue(key, value)
         logging.basicConfig(
             stream=sys.stderr,
             format=f"{PROGRAM}: %(message)s",

@@ -119,3 +119,20 @@ def test_spinodal_and_binodal_json_and_their_absence_above_the_critical_point():
 def test_phase_diagram_bad_input(args, option):
     run = granular_bif("phase-diagram", *args)
     assert run.returncode == 2 and option in run.stderr and len(run.stderr.strip().splitlines()) == 1
+
+
+def test_single_dash_arguments_go_to_petsc_and_misspelt_options_are_errors(capsys):
+    from petsc4py import PETSc
+
+    from bifurcation.cli import main
+
+    options = PETSc.Options()
+    try:
+        assert main(["homogeneous", "--quiet", "-bif_cli_test_ksp_type", "gmres", "-bif_cli_test_flag"]) == 0
+        assert options.getString("bif_cli_test_ksp_type") == "gmres" and options.hasName("bif_cli_test_flag")
+    finally:
+        options.delValue("bif_cli_test_ksp_type")
+        options.delValue("bif_cli_test_flag")
+    capsys.readouterr()
+    assert main(["homogeneous", "--gama", "0.9"]) == 2
+    assert "unrecognized argument: --gama" in capsys.readouterr().err
