@@ -12,6 +12,7 @@ import argparse
 import logging
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -146,7 +147,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             level=logging.WARNING if (args.quiet or not root) else logging.INFO,
         )
         started = time.perf_counter()
-        report = args.run(args)
+        # Trial points of the solvers may overflow on the way; results are checked for finiteness
+        # and residuals instead, and the user sees one line, not numpy's warnings.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            report = args.run(args)
         report.data.setdefault("timing", {})["total_s"] = time.perf_counter() - started
         if root:
             _emit(args, report)
@@ -154,4 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if root:
             print(f"{PROGRAM}: error: {error}", file=sys.stderr)
         return error.exit_status
+    except OSError as error:  # --out not writable: nothing is lost but this run's files
+        if root:
+            print(f"{PROGRAM}: error: --out {args.out}: cannot write there ({error.strerror or error})", file=sys.stderr)
+        return InputError.exit_status
     return 0

@@ -26,7 +26,7 @@ def bracketed_roots(
     """
     lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
     everything = np.arange(lo.size)
-    f_lo, f_hi = function(lo, everything), function(hi, everything)
+    f_lo, f_hi = _finite(function(lo, everything), lo, everything), _finite(function(hi, everything), hi, everything)
     if np.any(np.sign(f_lo) * np.sign(f_hi) > 0):
         first = int(np.flatnonzero(np.sign(f_lo) * np.sign(f_hi) > 0)[0])
         raise ConvergenceError(f"no sign change in [{lo[first]!r}, {hi[first]!r}] (point {first})")
@@ -39,7 +39,7 @@ def bracketed_roots(
         a, b, fa, fb = lo[active], hi[active], f_lo[active], f_hi[active]
         x = (a * fb - b * fa) / (fb - fa)
         x = np.where((x > a) & (x < b), x, 0.5 * (a + b))
-        fx = function(x, active)
+        fx = _finite(function(x, active), x, active)
         left = np.sign(fx) == np.sign(fa)  # root in [x, b]
         lo[active], f_lo[active] = np.where(left, x, a), np.where(left, fx, fa)
         hi[active], f_hi[active] = np.where(left, b, x), np.where(left, fb, fx)
@@ -51,3 +51,11 @@ def bracketed_roots(
         root[active[done]] = x[done]
         active = active[~done]
     raise ConvergenceError(f"root not bracketed to {xtol:g} in {max_iterations} iterations (point {int(active[0])})")
+
+
+def _finite(values, x, points):
+    bad = ~np.isfinite(values)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise ConvergenceError(f"the function is not finite at x = {x[first]!r} (point {int(points[first])})")
+    return values

@@ -25,9 +25,10 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help="last value of the parameter (default 0.99 for f, 3 for gamma)")
     parser.add_argument("--f", type=number(ALLOWED_RANGES["f"]), default=0.5, metavar="F",
                         help=f"fixed filling fraction with --param gamma, {ALLOWED_RANGES['f']} (default 0.5)")
-    parser.add_argument("--step", type=number("0 < step <= 0.5"), default=0.02, metavar="H",
-                        help="initial arclength step (default 0.02)")
-    parser.add_argument("--max-steps", type=count(1), default=500, metavar="N", help="at most N points (default 500)")
+    parser.add_argument("--step", type=number("1e-7 <= step <= 0.5"), default=0.02, metavar="H",
+                        help="initial arclength step, 1e-7 <= H <= 0.5 (default 0.02)")
+    parser.add_argument("--max-steps", type=count(1), default=500, metavar="N",
+                        help="at most N continuation steps after the first point (default 500)")
     add_model_options(parser)
 
 
@@ -51,8 +52,8 @@ def _run(args: argparse.Namespace) -> Report:
         _check(name, value, params)
     if start == stop:
         raise InputError("--start and --stop must differ")
-    if not 0 < args.step <= 0.5:
-        raise InputError(f"--step {args.step!r} is outside the allowed range: 0 < step <= 0.5")
+    if not 1e-7 <= args.step <= 0.5:
+        raise InputError(f"--step {args.step!r} is outside the allowed range: 1e-7 <= step <= 0.5")
     f, gamma = (start, params.gamma) if name == "f" else (args.f, start)
     try:
         problem = homogeneous_problem(params, f, gamma)
@@ -68,14 +69,17 @@ def _run(args: argparse.Namespace) -> Report:
                "newton_iterations": point.newton_iterations, "step": point.step} for point in branch.points]
     special = [{"kind": event.kind, "f": event.record["parameters"]["f"], "gamma": event.record["parameters"]["gamma"],
                 "p": event.record["functionals"]["p"]} for event in branch.events]
-    data = {"param": name, "start": start, "stop": stop, "points": points, "special": special,
+    data = {"param": name, "start": start, "stop": stop, "reached": points[-1][name], "points": points, "special": special,
             "stop_reason": branch.stop_reason, "preset": args.preset, "params": params.as_dict(),
             "stream": None if stream is None else str(stream)}
     fixed = f"Gamma = {params.gamma:g}" if name == "f" else f"f = {args.f:g}"
+    reached = points[-1][name]
     lines = [f"homogeneous branch in {name} from {start:g} to {stop:g} at {fixed}: {len(points)} points ({branch.stop_reason})"]
+    if branch.stop_reason != "parameter bound":
+        lines.append(f"  stopped at {name} = {reached:.12g} before reaching --stop {stop:g}; raise --max-steps or --step to go on")
     lines += [f"  {s['kind']}: f = {s['f']:.12g}, Gamma = {s['gamma']:.12g}, p = {s['p']:.12g}" for s in special]
     if not special:
-        lines.append("  no spinodal in this range")
+        lines.append(f"  no spinodal between {name} = {start:g} and {reached:.12g}")
     return Report("\n".join(lines), data, {"homogeneous-branch.png": lambda path: _plot(data, path)})
 
 

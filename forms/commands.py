@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import argparse
-
 import logging
+
+import numpy as np
 
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
@@ -42,6 +43,8 @@ def _option_error(error: ParameterError) -> InputError:
 def model_from_args(args: argparse.Namespace) -> ModelParameters:
     """The preset with the command line's overrides, validated; bad values name their option."""
     overrides = {name: getattr(args, name) for name in _MODEL_OPTIONS}
+    if args.mu0 is not None and not args.gradient_flux:
+        raise InputError("--mu0 has no effect without --gradient-flux")
     try:
         return preset(args.preset, gradient_flux=args.gradient_flux, **overrides)
     except ParameterError as error:
@@ -146,14 +149,22 @@ def _phase_diagram(args: argparse.Namespace) -> Report:
     diagram = phase_diagram(params, gamma_max=args.gamma_max, points=args.points)
     data = {**diagram.as_dict(), "preset": args.preset}
     crit = diagram.critical
-    summary = "\n".join([
-        f"phase diagram (preset {args.preset}, {args.points} values of Gamma per curve)",
-        f"  Gamma_1 = {params.gamma1:g}: below it the particles do not leave the plate",
-        f"  critical point: Gamma_c = {crit.gamma:.12g}, f = 1, p_c = {crit.p:.10g}"
-        f"  (formulas: {crit.gamma_formula:.12g}, {crit.p_formula:.10g})",
-        f"  lowest coexisting f: f_c = {diagram.f_c:.10g} (at Gamma = {diagram.binodal.gamma[0]:.7g})",
-        f"  largest estimated binodal error: {float(max(diagram.binodal.error.max(), *(c.error.max() for _, c in diagram.variants.values()))):.1e}",
-    ])
+    if diagram.f_c is None:
+        summary = "\n".join([
+            f"phase diagram (preset {args.preset}): no coexistence at any Gamma > Gamma_1 = {params.gamma1:g}",
+            f"  p_hom(f) rises up to close packing wherever delta0/Gamma^2 <= 1 (sqrt(delta0) = {crit.gamma_formula:.6g})"
+            if not np.isfinite(crit.gamma) else f"  critical point Gamma_c = {crit.gamma:.12g} lies within the sampled range's margin",
+        ])
+    else:
+        errors = [diagram.binodal.error.max(), *(curve.error.max() for _, curve in diagram.variants.values())]
+        summary = "\n".join([
+            f"phase diagram (preset {args.preset}, {args.points} values of Gamma per curve)",
+            f"  Gamma_1 = {params.gamma1:g}: below it the particles do not leave the plate",
+            f"  critical point: Gamma_c = {crit.gamma:.12g}, f = 1, p_c = {crit.p:.10g}"
+            f"  (formulas: {crit.gamma_formula:.12g}, {crit.p_formula:.10g})",
+            f"  lowest coexisting f: f_c = {diagram.f_c:.10g} (at Gamma = {diagram.binodal.gamma[0]:.7g})",
+            f"  largest estimated binodal error: {float(np.nanmax(errors)):.1e}",
+        ])
 
     def writer(kind):
         return lambda path: figure(data).savefig(path, format=kind, dpi=150)

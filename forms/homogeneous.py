@@ -41,6 +41,7 @@ __all__ = [
 
 _COMPLEX_STEP = 1e-20
 _MAX_ITERATIONS = 200
+_RESIDUAL_LIMIT = 1e-10  # a returned state is good to this, or an error; 1e-13 is typical
 
 
 @dataclass(frozen=True)
@@ -119,10 +120,12 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     pending = np.arange(eps.size)
     while pending.size:
         q_hi, _ = value_and_slope(hi[pending], pending)
+        if not np.all(np.isfinite(q_hi)):
+            _fail(pending[~np.isfinite(q_hi)], f, gamma, "the heat balance is not finite (inputs beyond double precision)")
         pending = pending[~(q_hi > 0)]
         lo[pending] = hi[pending]
         hi[pending] += np.log(2.0)
-        underflow = cl.saturation_pressure(eps[pending], k.at(pending)) * np.exp(-np.exp(hi[pending])) == 0
+        underflow = ~(cl.saturation_pressure(eps[pending], k.at(pending)) * np.exp(-np.exp(hi[pending])) > 0)
         if underflow.any():
             _fail(pending[underflow], f, gamma, "the pressure is below the smallest floating-point number")
 
@@ -194,6 +197,10 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
     E_v = cl.sqrt_vertical_energy(eps, P, k) ** 2
     T_v = cl.vertical_fraction(eps, k.delta) * E_v
     res_vertical, res_horizontal = balance_residuals(eps, T, E_v, k)
+    unresolved = ~(np.maximum(res_vertical, res_horizontal) <= _RESIDUAL_LIMIT)
+    if unresolved.any():  # e.g. inputs so extreme that double precision cannot hold the state
+        _fail(np.flatnonzero(unresolved.ravel()), f.ravel(), gamma.ravel(),
+              f"residual of Eqs. (4)-(5) above {_RESIDUAL_LIMIT:g}")
     return HomogeneousState(f, gamma, P, T, E_v, T_v, res_vertical, res_horizontal)
 
 

@@ -27,6 +27,8 @@ __all__ = [
 ]
 
 GRAVITY = 9.80665  # m/s^2
+# Magnitudes beyond these make the state over- or underflow in double precision.
+_SMALLEST, _LARGEST = 1e-100, 1e100
 
 
 class ParameterError(InputError):
@@ -78,6 +80,9 @@ class ModelParameters:
                 continue
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ParameterError(field.name, value, "a finite number")
+            if not (value == 0 or _SMALLEST <= abs(value) <= _LARGEST):
+                raise ParameterError(field.name, value, f"{_SMALLEST:g} <= |{field.name}| <= {_LARGEST:g} (or 0), "
+                                     "so that the state fits in double precision")
         values = dataclasses.asdict(self)
         for name, (holds, allowed) in _CHECKS.items():
             if values[name] is not None and not holds(self):

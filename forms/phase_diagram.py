@@ -61,7 +61,7 @@ def critical_point(params: ModelParameters) -> CriticalPoint:
         p = float(homogeneous_state(params, gamma=gamma, eps=1e-200).p)
     else:
         gamma = p = float("nan")
-    energy = cl.bouncing_energy(formula, params.gamma1, params.alpha)
+    energy = cl.bouncing_energy(formula, params.gamma1, params.alpha) if formula > params.gamma1 else float("nan")
     return CriticalPoint(gamma, 1.0, p, formula, 2 * cl.N_C * energy / (1 + params.R / params.c))
 
 
@@ -78,16 +78,17 @@ class PhaseDiagram:
     variants: dict
 
     @property
-    def f_c(self) -> float:
-        """Lowest filling fraction with coexistence: the binodal at the smallest gamma."""
-        return float(np.nanmin(self.binodal.f_gas))
+    def f_c(self) -> float | None:
+        """Lowest filling fraction with coexistence: the binodal at the smallest gamma (None: no coexistence)."""
+        return float(np.min(self.binodal.f_gas[self.binodal.exists])) if self.binodal.exists.any() else None
 
     def as_dict(self) -> dict:
         crit = self.critical
+        formula = {key: value if np.isfinite(value) else None
+                   for key, value in (("gamma_formula", crit.gamma_formula), ("p_formula", crit.p_formula))}
         return {
             "gamma1": self.params.gamma1,
-            "critical": {"gamma": crit.gamma, "f": crit.f, "p": crit.p,
-                         "gamma_formula": crit.gamma_formula, "p_formula": crit.p_formula},
+            "critical": {"gamma": crit.gamma, "f": crit.f, "p": crit.p, **formula} if np.isfinite(crit.gamma) else None,
             "f_c": self.f_c,
             "binodal": _curve(self.binodal),
             "spinodal": {"gamma": self.gamma, "f": self.spinodal_f, "p": self.spinodal_p},
@@ -112,8 +113,11 @@ def gamma_samples(params: ModelParameters, top: float, points: int) -> np.ndarra
 def phase_diagram(params: ModelParameters, gamma_max: float | None = None, points: int = 100,
                   settings: AreaRuleSettings = AreaRuleSettings()) -> PhaseDiagram:
     crit = critical_point(params)
-    top = crit.gamma if gamma_max is None or gamma_max >= crit.gamma else gamma_max
-    gamma = gamma_samples(params, top, points)
+    gamma = np.empty(0)  # no critical point: no negative compressibility, no coexistence at any Gamma
+    if np.isfinite(crit.gamma):
+        top = crit.gamma if gamma_max is None else min(gamma_max, crit.gamma)
+        if top - params.gamma1 > 2 * END_OFFSET:
+            gamma = gamma_samples(params, top, points)
     spin = spinodal(params, gamma)
     main = binodal(params, gamma, settings, known_spinodal=spin)
     variants = {}
@@ -133,10 +137,19 @@ def figure(data: dict):
     fig = Figure(figsize=(6.4, 5.2), layout="constrained")
     axes = fig.add_subplot()
     params, crit = data["params"], data["critical"]
-    gamma1, gamma_c = params["gamma1"], crit["gamma"]
+    gamma1 = params["gamma1"]
     axes.axhspan(0, gamma1, color="0.85", lw=0)
     axes.axhline(gamma1, color="0.4", lw=1)
     axes.text(0.03, gamma1 * 0.95, r"no detachment, $\Gamma < \Gamma_1$", va="center", fontsize=9)
+    axes.set_xlim(0, 1.0)
+    axes.set_xlabel(r"filling fraction $f = \langle n\rangle/n_c$")
+    axes.set_ylabel(r"plate acceleration $\Gamma$")
+    axes.set_title(rf"phase diagram ($\bar b = {params['bbar']:g}$, $\delta_0 = {params['delta0']:g}$, $\Gamma_1 = {gamma1:g}$)")
+    if crit is None or not len(data["binodal"]["gamma"]):
+        axes.set_ylim(0.9 * gamma1, gamma1 + 1.0)
+        axes.text(0.5, gamma1 + 0.5, "uniform gas at every $\\Gamma > \\Gamma_1$:\nno coexistence", ha="center")
+        return fig
+    gamma_c = crit["gamma"]
 
     def to_critical(curve):  # the curves end at the critical point (f = 1, Gamma_c)
         return np.append(curve["f"], crit["f"]), np.append(curve["gamma"], gamma_c)
@@ -159,10 +172,6 @@ def figure(data: dict):
     axes.text(np.interp(mid, gamma_b, f_b) + 0.02, mid, "coexistence\n(metastable gas)", fontsize=8, color="C0", va="center")
     low = gamma1 + 0.12 * span
     axes.text(0.5 * (np.interp(low, gamma_s, f_s) + 1.0), low, "unstable", fontsize=8, color="C3", ha="center", va="center")
-    axes.set_xlim(0, 1.0)
     axes.set_ylim(0.9 * gamma1, max(gamma_c + 0.15 * span, gamma1 + 0.1))
-    axes.set_xlabel(r"filling fraction $f = \langle n\rangle/n_c$")
-    axes.set_ylabel(r"plate acceleration $\Gamma$")
-    axes.set_title(rf"phase diagram ($\bar b = {params['bbar']:g}$, $\delta_0 = {params['delta0']:g}$, $\Gamma_1 = {gamma1:g}$)")
     axes.legend(loc="upper left", fontsize=8)
     return fig

@@ -150,3 +150,23 @@ def test_close_packing_limit_of_the_homogeneous_pressure():
     delta = params.delta0 / gamma**2
     expected = np.where(delta > 2, 2 * delta - 3, delta - 1)
     assert np.allclose(close_packing_log_slope(params, gamma), expected, rtol=1e-6, atol=0)
+
+
+def test_the_gas_is_a_homogeneous_state_at_the_coexistence_pressure():
+    # The first equation of Eq. (8): Phi(zeta_g; P*) = 0, i.e. P* = p_hom(f_gas), checked
+    # with the homogeneous solver (a different iteration from the binodal's Newton).
+    for changes in MODELS.values():
+        params = preset("fig3", **changes)
+        result = binodal(params, GAMMAS)
+        p_hom = homogeneous_state(params, gamma=GAMMAS, eps=result.eps_gas).p
+        assert np.all(np.abs(p_hom / result.P - 1) < 1e-12)
+
+
+def test_root_finder_refuses_non_finite_values():
+    from bifurcation.errors import ConvergenceError
+    from bifurcation.roots import bracketed_roots
+
+    with pytest.raises(ConvergenceError, match="not finite"):
+        bracketed_roots(lambda x, points: np.full_like(x, np.nan), [0.0], [1.0])
+    roots = bracketed_roots(lambda x, points: x**3 - np.array([2.0, 10.0])[points], [0.0, 0.0], [5.0, 5.0], xtol=1e-15)
+    assert np.allclose(roots, np.cbrt([2.0, 10.0]), rtol=4e-15)

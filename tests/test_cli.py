@@ -136,3 +136,33 @@ def test_single_dash_arguments_go_to_petsc_and_misspelt_options_are_errors(capsy
     capsys.readouterr()
     assert main(["homogeneous", "--gama", "0.9"]) == 2
     assert "unrecognized argument: --gama" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, status, words", [
+    (["homogeneous", "--bbar", "1e300"], 2, "--bbar"),
+    (["homogeneous", "--mu0", "0.1"], 2, "--gradient-flux"),
+    (["homogeneous", "--f", "1e-300"], 3, "f = 1e-300"),  # valid, but beyond double precision
+    (["homogeneous-branch", "--step", "1e-9"], 2, "--step"),
+])
+def test_extreme_inputs_end_in_one_line(args, status, words):
+    run = granular_bif(*args)
+    assert run.returncode == status
+    (line,) = run.stderr.strip().splitlines()
+    assert words in line and "Traceback" not in run.stderr
+
+
+def test_unwritable_out_is_an_input_error(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    run = granular_bif("homogeneous", "--out", str(blocker))
+    assert run.returncode == 2
+    (line,) = run.stderr.strip().splitlines()
+    assert "--out" in line and "Traceback" not in run.stderr
+
+
+def test_phase_diagram_without_any_coexistence():
+    # delta0 = 0.2 < Gamma_1^2: delta < 1 at every Gamma > Gamma_1, p_hom rises to close packing.
+    run = granular_bif("phase-diagram", "--delta0", "0.2", "--points", "5", "--json")
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    assert data["critical"] is None and data["f_c"] is None and data["binodal"]["gamma"] == []
