@@ -31,13 +31,10 @@ import numpy as np
 from bifurcation.errors import ConvergenceError
 from bifurcation.roots import bracketed_roots
 from forms import closures as cl
-from forms.homogeneous import Spinodal, homogeneous_state, spinodal
+from forms.homogeneous import DILUTE_LN_EPS, Spinodal, homogeneous_state, spinodal
 from forms.parameters import ModelParameters
 
 __all__ = ["AreaRuleSettings", "Binodal", "tanh_sinh", "area", "binodal"]
-
-_COMPLEX_STEP = 1e-20
-_DILUTE_LN_EPS = np.log(1e4)  # f = 1e-4: the most dilute gas considered
 
 
 @dataclass(frozen=True)
@@ -96,11 +93,11 @@ def _area_and_slope(eps_gas, P, k, level):
     """W, int |F Phi| and dW/dP at each point, from one complex evaluation of the integrand."""
     nodes, weights = tanh_sinh(level)
     eps = eps_gas[:, None] * nodes[None, :]
-    P_step = (P * (1 + 1j * _COMPLEX_STEP))[:, None]
+    P_step = (P * (1 + 1j * cl.COMPLEX_STEP))[:, None]
     integrand = cl.flux_coefficient(eps, P_step, k) * cl.source(eps, P_step, k)
     W = eps_gas * (integrand.real @ weights)
     parts = eps_gas * (np.abs(integrand.real) @ weights)
-    dW_dP = eps_gas * (integrand.imag @ weights) / (P * _COMPLEX_STEP)
+    dW_dP = eps_gas * (integrand.imag @ weights) / (P * cl.COMPLEX_STEP)
     return W, parts, dW_dP
 
 
@@ -118,7 +115,7 @@ def area(params: ModelParameters, eps_gas, P, gamma=None, level: int = AreaRuleS
 
 def _newton_step(eps, P, k_gas, k_nodes, level):
     """Newton update of (ln eps_g, ln P) for Phi(eps_g; P) = 0 (as the bounded imbalance) and W = 0."""
-    h = _COMPLEX_STEP
+    h = cl.COMPLEX_STEP
     r = cl.imbalance(eps, P, k_gas)
     dr_dln_eps = cl.imbalance(eps * (1 + 1j * h), P, k_gas).imag / h
     dr_dln_P = cl.imbalance(eps, P * (1 + 1j * h), k_gas).imag / h
@@ -185,8 +182,8 @@ def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = Ar
         # The gas binodal lies within a factor of a few of the spinodal in zeta - 1; where the
         # area has not turned negative by a factor of 4, the search reaches out to f = 1e-4.
         lo = np.log(spin.eps[points])
-        hi = np.minimum(lo + np.log(4.0), _DILUTE_LN_EPS)
-        hi = np.where(relative_area(hi, np.arange(points.size)) < 0, hi, _DILUTE_LN_EPS)
+        hi = np.minimum(lo + np.log(4.0), DILUTE_LN_EPS)
+        hi = np.where(relative_area(hi, np.arange(points.size)) < 0, hi, DILUTE_LN_EPS)
         start = bracketed_roots(relative_area, lo, hi, xtol=settings.bracket_tolerance)
         start_P = homogeneous_state(params, gamma=gamma[points], eps=np.exp(start)).p
         ln_eps, ln_P, newton_error, iterations = _newton(params, gamma[points], start, np.log(start_P), settings)

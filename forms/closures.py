@@ -21,6 +21,7 @@ import numpy
 
 __all__ = [
     "N_C",
+    "COMPLEX_STEP",
     "A2",
     "C1",
     "C2",
@@ -47,6 +48,8 @@ N_C = 2.0 / math.sqrt(3.0)  # hexagonal close packing, per d^2
 A2 = 1.0 - math.sqrt(3.0 / 8.0)
 C1, C2 = 3.8, 4.45  # single-particle bouncing energy fit
 _SQRT8_NC = math.sqrt(8.0) * N_C
+# Step of complex-step derivatives of these closures: exact to round-off, nothing cancels.
+COMPLEX_STEP = 1e-20
 
 
 def _is_ufl(values) -> bool:

@@ -39,7 +39,6 @@ __all__ = [
     "balance_residuals",
 ]
 
-_COMPLEX_STEP = 1e-20
 _MAX_ITERATIONS = 200
 _RESIDUAL_LIMIT = 1e-10  # a returned state is good to this, or an error; 1e-13 is typical
 
@@ -112,8 +111,8 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     """
 
     def value_and_slope(y, points):
-        q = -_imbalance_at_ratio(eps[points], -np.exp(y + 1j * _COMPLEX_STEP), k.at(points))
-        return q.real, q.imag / _COMPLEX_STEP
+        q = -_imbalance_at_ratio(eps[points], -np.exp(y + 1j * cl.COMPLEX_STEP), k.at(points))
+        return q.real, q.imag / cl.COMPLEX_STEP
 
     lo = np.full(eps.shape, _LN_SMALLEST_RATIO)
     hi = np.zeros(eps.shape)  # x = -1, moved down until the heat balance is a net gain
@@ -178,7 +177,7 @@ def balance_residuals(eps, T, E_v, k):
     return relative(vertical), relative(horizontal)
 
 
-def _log_ratio(params, f, gamma, eps, k):
+def _log_ratio(f, gamma, eps, k):
     flat = dataclasses.replace(k, delta=np.ravel(k.delta), sqrt_Eg=np.ravel(k.sqrt_Eg))
     return _solve_log_ratio(eps.ravel(), flat, f.ravel(), gamma.ravel()).reshape(eps.shape)
 
@@ -192,7 +191,7 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
     iteration fails (it names the (f, gamma) where it stopped).
     """
     f, gamma, eps, k = _inputs(params, f, gamma, eps)
-    P = cl.saturation_pressure(eps, k) * np.exp(_log_ratio(params, f, gamma, eps, k))
+    P = cl.saturation_pressure(eps, k) * np.exp(_log_ratio(f, gamma, eps, k))
     T = cl.temperature(eps, P)
     E_v = cl.sqrt_vertical_energy(eps, P, k) ** 2
     T_v = cl.vertical_fraction(eps, k.delta) * E_v
@@ -208,7 +207,7 @@ def _log_slope(eps, log_ratio, k):
     """d ln p / d ln(zeta - 1) at homogeneous states given by (eps, ln(P/P_sat)): implicit
     differentiation of Phi = 0 with complex-step partial derivatives. O(1) everywhere (it
     tends to delta - 1 or 2 delta - 3 at close packing), unlike dp/df, which spans 300 decades."""
-    h, h_x = _COMPLEX_STEP, _COMPLEX_STEP * np.abs(log_ratio)  # x can be as small as -1e-60
+    h, h_x = cl.COMPLEX_STEP, cl.COMPLEX_STEP * np.abs(log_ratio)  # x can be as small as -1e-60
     dr_dx = _imbalance_at_ratio(eps, log_ratio + 1j * h_x, k).imag / h_x
     dr_dln_eps = _imbalance_at_ratio(eps * (1 + 1j * h), log_ratio, k).imag / h
     dlnPsat_dln_eps = np.log(cl.saturation_pressure(eps * (1 + 1j * h), k)).imag / h
@@ -224,7 +223,7 @@ def _slope(eps, log_ratio, k):
 def pressure_slope(params: ModelParameters, f=None, gamma=None, *, eps=None) -> np.ndarray:
     """dp/df along the homogeneous branch at fixed gamma (negative: negative compressibility)."""
     f, gamma, eps, k = _inputs(params, f, gamma, eps)
-    return _slope(eps, _log_ratio(params, f, gamma, eps, k), k)
+    return _slope(eps, _log_ratio(f, gamma, eps, k), k)
 
 
 @dataclass(frozen=True)
@@ -242,7 +241,7 @@ class Spinodal:
     p: np.ndarray
 
 
-_DILUTE_LN_EPS = np.log(1e4)  # ln(zeta - 1) in the dilute gas, where dp/df > 0 always
+DILUTE_LN_EPS = np.log(1e4)  # ln(zeta - 1) of the most dilute gas considered (f = 1e-4); dp/df > 0 there
 
 
 def _dense_ln_eps(k):
@@ -288,7 +287,7 @@ def spinodal(params: ModelParameters, gamma=None, xtol: float = 1e-14) -> Spinod
     result = np.full(gamma.size, np.nan)
     if exists.any():
         points = np.flatnonzero(exists)
-        lo, hi = dense[points], np.full(points.size, _DILUTE_LN_EPS)
+        lo, hi = dense[points], np.full(points.size, DILUTE_LN_EPS)
         result[points] = bracketed_roots(lambda x, active: log_slope_at(x, points[active]), lo, hi, xtol=xtol)
     eps = np.exp(result)
     p = np.full(gamma.size, np.nan)
