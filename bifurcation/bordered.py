@@ -1,0 +1,105 @@
+"""Bordered matrices assembled whole, for direct solvers that pivot.
+
+    M = [ J    B ]     J: n x n field matrix (distributed AIJ, as dolfinx assembles it)
+        [ C^T  D ]     B: n x k border columns, C^T: k x n border rows, D: k x k
+
+Block elimination with a factorisation of J alone loses accuracy where J is singular and M is
+not (at the bulk spinodal of a spatial homogeneous branch, at branch points). Assembled whole,
+M is factorised by MUMPS with pivoting, which handles that case like any other: the dense
+border rows and columns are ordered last by its fill-reducing ordering, so they add O(n k) fill.
+
+Layout: field rows and columns keep their global numbers 0..n-1; the k border unknowns are
+n..n+k-1, owned by the last rank. A vector of M is [this rank's owned field dofs | the k border
+values on the last rank]. M is a MatNest of the four blocks converted to AIJ; the conversion
+reuses M's storage on every update, so the pattern is allocated once.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from petsc4py import PETSc
+
+__all__ = ["BorderedMatrix"]
+
+
+class BorderedMatrix:
+    """[[J, B], [C^T, D]] with k borders, as one AIJ matrix (`self.mat`), updated in place."""
+
+    def __init__(self, J: PETSc.Mat, k: int):
+        self.comm = J.getComm()
+        self.k = k
+        self.n_local, self.n = J.getLocalSize()[0], J.getSize()[0]
+        self.start = J.getOwnershipRange()[0]
+        last = self.comm.rank == self.comm.size - 1
+        self.k_local = k if last else 0
+        self.border_owner = self.comm.size - 1
+        n_local, k_local = self.n_local, self.k_local
+        self.B = PETSc.Mat().createAIJ(((n_local, self.n), (k_local, k)), nnz=(k_local, k - k_local), comm=self.comm)
+        self.C = PETSc.Mat().createAIJ(((k_local, k), (n_local, self.n)), comm=self.comm)
+        self.C.setPreallocationNNZ(([n_local] * k_local, [self.n - n_local] * k_local))
+        # border rows are set by every rank for the columns it owns, so entries arrive from other ranks
+        self.C.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        self.D = PETSc.Mat().createAIJ(((k_local, k), (k_local, k)), nnz=(k_local, 0), comm=self.comm)
+        for block in (self.B, self.C, self.D):
+            block.setUp()
+        self.mat: PETSc.Mat | None = None
+        self._owned = np.arange(self.start, self.start + n_local, dtype=PETSc.IntType)
+
+    def update(self, J: PETSc.Mat, cols: Sequence[PETSc.Vec] = (), rows: Sequence[PETSc.Vec] = (),
+               D: np.ndarray | None = None) -> PETSc.Mat:
+        """Set the blocks (missing borders are zero) and return the assembled M."""
+        k, owned = self.k, self._owned
+        values = np.zeros((self.n_local, k))
+        for j, col in enumerate(cols):
+            values[:, j] = col.getArray(readonly=True)[: self.n_local]
+        self.B.setValues(owned, np.arange(k, dtype=PETSc.IntType), values)
+        self.B.assemble()
+        values = np.zeros((k, self.n_local))
+        for i, row in enumerate(rows):
+            values[i] = row.getArray(readonly=True)[: self.n_local]
+        self.C.setValues(np.arange(k, dtype=PETSc.IntType), owned, values)
+        self.C.assemble()
+        if self.k_local:
+            block = np.zeros((k, k)) if D is None else np.asarray(D, dtype=float).reshape(k, k)
+            self.D.setValues(np.arange(k, dtype=PETSc.IntType), np.arange(k, dtype=PETSc.IntType), block)
+        self.D.assemble()
+        nest = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm)
+        if self.mat is None:
+            self.mat = nest.convert("aij")
+        else:
+            nest.convert("aij", out=self.mat)
+        nest.destroy()
+        return self.mat
+
+    def vector(self) -> PETSc.Vec:
+        """A vector of M's layout (zero)."""
+        vec = PETSc.Vec().createMPI((self.n_local + self.k_local, self.n + self.k), comm=self.comm)
+        vec.set(0.0)
+        return vec
+
+    def join(self, field: PETSc.Vec | None, border: Sequence[float], out: PETSc.Vec) -> PETSc.Vec:
+        """out = [field's owned dofs | border] (border given on every rank)."""
+        array = out.getArray()
+        if field is None:
+            array[: self.n_local] = 0.0
+        else:
+            array[: self.n_local] = field.getArray(readonly=True)[: self.n_local]
+        if self.k_local:
+            array[self.n_local:] = np.asarray(border, dtype=float)
+        return out
+
+    def split(self, vec: PETSc.Vec, field: PETSc.Vec | None = None) -> np.ndarray:
+        """Copy the field part into `field` (a ghosted field vector, as the engine's states are;
+        its ghosts are updated) and return the border, the same on every rank."""
+        array = vec.getArray(readonly=True)
+        if field is not None:
+            field.getArray()[: self.n_local] = array[: self.n_local]
+            field.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        border = np.array(array[self.n_local:], dtype=float) if self.k_local else None
+        return np.asarray(self.comm.tompi4py().bcast(border, root=self.border_owner), dtype=float)
+
+    def destroy(self) -> None:
+        for block in (self.B, self.C, self.D, self.mat):
+            if block is not None:
+                block.destroy()
