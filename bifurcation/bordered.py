@@ -65,10 +65,8 @@ class BorderedMatrix:
             self.D.setValues(np.arange(k, dtype=PETSc.IntType), np.arange(k, dtype=PETSc.IntType), block)
         self.D.assemble()
         nest = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm)
-        if self.mat is None:
-            self.mat = nest.convert("aij")
-        else:
-            nest.convert("aij", out=self.mat)
+        # petsc4py converts in place without `out`; an empty Mat asks for a new one, M itself to reuse M
+        self.mat = nest.convert("aij", out=PETSc.Mat() if self.mat is None else self.mat)
         nest.destroy()
         return self.mat
 

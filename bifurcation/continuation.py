@@ -99,6 +99,8 @@ class Point:
     step: float
     tangent_parameter: float
     seconds: float
+    observables: dict = field(default_factory=dict)
+    stability: dict | None = None
 
 
 @dataclass
@@ -106,6 +108,7 @@ class Branch:
     parameter: str
     points: list[Point] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
+    branch_points: list = field(default_factory=list)
     stop_reason: str = ""
     last: State | None = None  # state and tangent at the last point
     last_tangent: State | None = None
@@ -114,7 +117,7 @@ class Branch:
 
     def values(self, name: str) -> np.ndarray:
         """A parameter, scalar or functional along the branch."""
-        for group in ("parameters", "scalars", "functionals"):
+        for group in ("parameters", "scalars", "functionals", "observables"):
             if name in getattr(self.points[0], group):
                 return np.array([getattr(point, group)[name] for point in self.points])
         raise KeyError(name)
@@ -153,6 +156,7 @@ def point_record(system: LinearSystem, state: State) -> dict:
         "parameters": {name: problem.get_parameter(name) for name in problem.parameters},
         "scalars": dict(zip(problem.scalar_names, map(float, state.s))),
         "functionals": {name: functional_value(system, name) for name in problem.functionals},
+        "observables": dict(problem.observables()) if problem.observables is not None else {},
     }
 
 
@@ -165,27 +169,45 @@ def _unit(system: LinearSystem, which: str, sign: float = 1.0) -> State:
 
 def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[float, float],
                  settings: ContinuationSettings = ContinuationSettings(), events: Sequence[TestFunction] = (),
-                 stream: Path | str | None = None, keep_event_states: bool = False) -> Branch:
+                 stream: Path | str | None = None, keep_event_states: bool = False, stability=None,
+                 start: State | None = None, start_tangent: State | None = None, on_point=None) -> Branch:
     """Continue the solution in `problem` (its current u and scalars are the first guess) in `parameter`.
 
     The run starts at the parameter's current value, which must lie in bounds = (p_min, p_max),
     and stops when it leaves them (the last point is placed on the bound), after
     settings.max_steps points, or with ConvergenceError when the step falls below min_step.
     Returns the Branch; with `stream`, every point and event is also a line of that file.
+
+    stability      a `StabilitySolver`: its eigenvalues are computed and streamed at every point,
+                   and a change of the unstable count is located as a branch point
+    start, start_tangent   start from this state (instead of the problem's), corrected on the
+                   hyperplane through it orthogonal to start_tangent, and continue along that
+                   tangent: how a branch is entered away from a fixed parameter value (switching)
+    on_point       called as on_point(system, point, state) at every accepted point (field output)
     """
     lo, hi = float(min(bounds)), float(max(bounds))
-    p0 = problem.get_parameter(parameter)
+    p0 = problem.get_parameter(parameter) if start is None else start.p
     if not lo <= p0 <= hi:
         raise InputError(f"start value {parameter} = {p0:g} outside the continuation range [{lo:g}, {hi:g}]")
     system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight)
-    writer = JsonLines(stream)
-    branch = Branch(parameter)
+    return drive(system, Branch(parameter), (lo, hi), settings, list(events), JsonLines(stream), keep_event_states,
+                 stability=stability, start=start, start_tangent=start_tangent, on_point=on_point)
+
+
+def drive(system, branch: Branch, bounds, settings, tests, writer: JsonLines, keep_event_states: bool,
+          **options) -> Branch:
+    """Run the loop on `system` and always close the stream (its last line says why the run ended)
+    and the system: the one driver of every kind of continuation (solutions, fold curves)."""
     started = time.perf_counter()
     try:
-        run(system, branch, (lo, hi), settings, list(events), writer, keep_event_states)
+        run(system, branch, bounds, settings, tests, writer, keep_event_states, **options)
     finally:
         branch.counts = dict(system.counts)
         branch.seconds = {**system.seconds, "total": time.perf_counter() - started}
+        stability = options.get("stability")
+        if stability is not None:
+            branch.counts.update({f"eigen_{key}": value for key, value in stability.counts.items()})
+            branch.seconds.update({f"eigen_{key}": value for key, value in stability.seconds.items()})
         writer.write({"type": "end", "stop_reason": branch.stop_reason or "error", "points": len(branch.points),
                       "counts": branch.counts, "seconds": branch.seconds})
         writer.close()
@@ -193,19 +215,26 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
     return branch
 
 
-def run(system, branch, bounds, settings, tests, writer, keep_event_states) -> None:
+def run(system, branch, bounds, settings, tests, writer, keep_event_states, stability=None, start=None,
+        start_tangent=None, on_point=None) -> None:
     """The continuation loop on any system with the `newton.LinearSystem` interface, from its loaded state."""
     lo, hi = bounds
     name = system.parameter
     e_p = _unit(system, "p")
     clock = time.perf_counter()
-    first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
+    if start is None:
+        first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
+        orientation = _unit(system, "p", settings.direction)
+    else:
+        first = correct(system, start, start_tangent, system.dot(start_tangent, start), **settings.newton)
+        orientation = start_tangent
     if not first.converged:
-        raise ConvergenceError(f"first point at {name} = {system.problem.get_parameter(name):.12g}: {first.reason}")
-    x, t = first.state, tangent(system, _unit(system, "p", settings.direction))
+        raise ConvergenceError(f"first point at {name} = {first.state.p:.12g}: {first.reason}")
+    x, t = first.state, tangent(system, orientation)
     values = [test.evaluate(system, x, t) for test in tests]
     scale = [abs(value) for value in values]  # largest |test value| so far
-    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock)
+    spectrum = _stability(system, stability, x)
+    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock, spectrum, on_point)
     h = settings.step
     while len(branch.points) <= settings.max_steps:
         clock = time.perf_counter()
@@ -242,17 +271,28 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states) -> N
                 system.residual()
                 system.jacobian()
                 new_t = tangent(system, t)
+        new_spectrum = _stability(system, stability, y)
+        if spectrum is not None and _crossings_to_separate(stability, spectrum, new_spectrum) and h > 1e3 * settings.min_step:
+            # several eigenvalues crossed in one step: locate them one at a time (a multiple
+            # eigenvalue, which crosses as one, is recognised by its cluster and kept)
+            h *= settings.shrink
+            log.info("%d eigenvalues crossed zero in one step at %s = %.10g; step -> %.3g",
+                     abs(new_spectrum.n_unstable - spectrum.n_unstable), name, x.p, h)
+            continue
         new_values = [test.evaluate(system, y, new_t) for test in tests]
         scale = [max(a, abs(b)) for a, b in zip(scale, new_values)]
         for test, before, after, largest in zip(tests, values, new_values, scale):
             if before * after < 0 and min(abs(before), abs(after)) > test.noise * largest:
                 _event(system, branch, writer, test, x, t, step, before, after, settings, keep_event_states)
+        if spectrum is not None and new_spectrum.n_unstable != spectrum.n_unstable:
+            _branch_point(system, branch, writer, stability, x, t, y, spectrum, new_spectrum, settings,
+                          keep_event_states)
         system.load(y)
         seconds = time.perf_counter() - clock
-        _accept(system, branch, writer, y, new_t, iterations, step, seconds)
+        _accept(system, branch, writer, y, new_t, iterations, step, seconds, new_spectrum, on_point)
         if hasattr(system, "accepted"):
             system.accepted()
-        x, t, values = y, new_t, new_values
+        x, t, values, spectrum = y, new_t, new_values, new_spectrum
         if leaving:
             branch.stop_reason = "parameter bound"
             break
@@ -265,12 +305,39 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states) -> N
     branch.last, branch.last_tangent = x, t
 
 
-def _accept(system, branch, writer, x, t, iterations, step, seconds):
+def _crossings_to_separate(solver, before, after) -> bool:
+    """More than one eigenvalue crossed zero, and they are not one multiple eigenvalue."""
+    jump = abs(after.n_unstable - before.n_unstable)
+    if jump < 2:
+        return False
+    values = np.sort(np.abs(after.eigenvalues.real))[:jump]
+    return float(values[-1] - values[0]) > solver.settings.cluster * float(np.median(np.abs(after.eigenvalues)))
+
+
+def _stability(system, solver, state):
+    if solver is None:
+        return None
+    system.load(state)
+    return solver.compute()
+
+
+def _branch_point(system, branch, writer, solver, x, t, y, before, after, settings, keep):
+    from bifurcation.branch_points import locate_branch_point
+
+    point = locate_branch_point(system, solver, x, t, y, before, after, len(branch.points) - 1,
+                                settings.event_tolerance, settings.newton, keep)
+    branch.branch_points.append(point)
+    writer.write({"type": "branch_point", **point.as_record()})
+
+
+def _accept(system, branch, writer, x, t, iterations, step, seconds, spectrum=None, on_point=None):
     record = point_record(system, x)
     point = Point(len(branch.points), record["parameters"], record["scalars"], record["functionals"], iterations, step,
-                  t.p, seconds)
+                  t.p, seconds, record["observables"], None if spectrum is None else spectrum.as_record())
     branch.points.append(point)
     writer.write({"type": "point", "continued": system.parameter, **asdict(point)})
+    if on_point is not None:
+        on_point(system, point, x)
     log.debug("point %d: %s = %.12g (%d Newton iterations, step %.3g)", point.index, system.parameter, x.p, iterations, step)
 
 

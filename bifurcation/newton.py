@@ -20,6 +20,7 @@ MUMPS is missing).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -361,9 +362,16 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
         dx.destroy()
         if not np.isfinite(size):
             return NewtonResult(x, iteration, False, "non-finite Newton step")
-        if size <= step_tolerance * (1.0 + system.norm(x)):
+        reference = 1.0 + system.norm(x)
+        if size <= step_tolerance * reference:
             system.load(x)
             return NewtonResult(x, iteration, True)
+        # Next to a branch point the Jacobian is singular to within |lambda| and the component of
+        # the solution along its kernel is fixed only to round-off/|lambda|: steps then stall at
+        # that floor instead of shrinking. Below sqrt(tolerance) that is noise, not divergence.
+        if iteration >= 3 and size <= math.sqrt(step_tolerance) * reference and size > 0.25 * previous:
+            system.load(x)
+            return NewtonResult(x, iteration, True, f"steps stalled at {size / reference:.2g} (nearly singular Jacobian)")
         if iteration >= 3 and size > divergence_factor * previous:
             return NewtonResult(x, iteration, False, f"Newton diverging (step {size:.3g} after {previous:.3g})")
         previous = size

@@ -9,7 +9,7 @@ needs comes from `ufl.derivative` (in u) or `ufl.diff` (in a constant), compiled
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import ufl
@@ -50,6 +50,11 @@ class BifurcationProblem:
     scalars      name -> fem.Constant: global scalar unknowns (e.g. a pressure)
     constraints  one rank-0 form per scalar unknown, G_j = 0 at a solution
     functionals  name -> rank-0 form, evaluated (globally) at each point of a branch
+    mass         optional rank-2 form M(du, v): the time-derivative term of M du/dt = -F, positive
+                 on the field; stability is the spectrum of -d(F, G)/d(u, s) against diag(M, 0)
+    inner_product  optional rank-2 form: the field's inner product for eigenvectors (and arclength)
+    observables  optional callable returning {name: float} (global, the same on every rank) at the
+                 loaded state: quantities that are not integrals, such as a field's minimum
     """
 
     residual: ufl.Form
@@ -59,6 +64,9 @@ class BifurcationProblem:
     scalars: Mapping[str, fem.Constant] = field(default_factory=dict)
     constraints: Sequence[ufl.Form] = ()
     functionals: Mapping[str, ufl.Form] = field(default_factory=dict)
+    mass: ufl.Form | None = None
+    inner_product: ufl.Form | None = None
+    observables: Callable[[], dict] | None = None
     compile_options: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -108,6 +116,10 @@ class BifurcationProblem:
         if name in self.scalars:
             return self.scalars[name]
         raise InputError(f"unknown parameter {name!r}; the problem has {sorted(self.parameters)}")
+
+    def bilinear(self, name: str):
+        """The compiled `mass` or `inner_product` form (None if the problem has none)."""
+        return self._form((name,), lambda: getattr(self, name))
 
     def parameter_forms(self, name: str):
         """Compiled (dF/dp, [dG_j/dp]) for parameter `name` (None where identically zero)."""

@@ -1,0 +1,371 @@
+"""Linear stability of steady states: the eigenvalues of the bordered Jacobian nearest a target.
+
+For F(u, s; p) = 0 with constraints G(u, s; p) = 0 and a positive mass form M (the problem's
+`mass`, the time-derivative term of M du/dt = -F), the growth rates lambda solve
+
+    -[ J    F_s ] [v]            [ M  0 ] [v]
+     [ G_u  G_s ] [y] = lambda   [ 0  0 ] [y]
+
+so the perturbations keep the constraints (for a mass constraint: mass-conserving modes) and the
+scalar unknowns follow them. lambda > 0 is growth: the state is unstable. The right matrix is
+singular (no mass on the scalar rows, none on Dirichlet rows); those directions are infinite
+eigenvalues, which the shift-and-invert transformation around a finite target sends to zero,
+where they are never selected. The eigenproblem is a SLEPc EPS (generalized non-Hermitian,
+Krylov-Schur, shift-and-invert with MUMPS on the assembled bordered matrix, `BorderedMatrix`)
+under the options prefix `bif_eps_`, created once and reused at every point; each solve starts
+from the previous point's eigenvectors.
+
+Where the eigenvalues cross zero does not depend on which positive mass is used, nor on the
+unknown in which the problem is written; the rates (lambda away from zero) do.
+
+`n_unstable`, the number of eigenvalues with Re lambda > 0, is counted in one of two ways:
+
+* `inertia` (exact): where J is symmetric and the border columns span the same space as the
+  constraint rows (a homogeneous state, in a formulation that keeps the field block
+  self-adjoint), the problem is a symmetric eigenproblem on the constrained subspace
+  {G_u v = 0} with a positive mass, and by Sylvester's law of inertia the number of growing
+  modes is the number of negative eigenvalues of the constrained J, which is the number of
+  negative pivots of K = [[J, G_u^T], [G_u, 0]] minus the number of constraints. MUMPS's
+  symmetric indefinite factorisation (LDL^T) gives it;
+* `window` otherwise: the computed eigenvalues with Re lambda > 0. They are the `nev` nearest the
+  target, and nev is doubled (up to `max_nev`) while all of them are unstable. An unstable
+  eigenvalue farther from the target than every computed one is not seen, so this count is the
+  number of unstable eigenvalues within the window (`window`, the largest computed
+  |lambda - target|); it is exact for crossings near zero, which is what branch points are.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import ufl
+from petsc4py import PETSc
+from slepc4py import SLEPc
+
+from bifurcation import _compat
+from bifurcation.bordered import BorderedMatrix
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.problem import BifurcationProblem, diff_constant
+
+__all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
+
+log = logging.getLogger(__name__)
+_assemble = _compat.assemble
+
+
+@dataclass(frozen=True)
+class StabilitySettings:
+    """Every setting of the eigen-analysis, with its default.
+
+    nev             eigenvalues wanted nearest the target (grown up to max_nev, see above)
+    target          shift of shift-and-invert
+    tolerance       SLEPc's relative tolerance on the eigenpairs
+    max_iterations  SLEPc's restarts
+    zero_tolerance  |lambda| below zero_tolerance * (largest computed |lambda|) counts as zero:
+                    neither stable nor unstable (a neutral mode at round-off is not a growth)
+    cluster         eigenvalues within cluster * (median computed |lambda|) of each other at a
+                    crossing are one multiple eigenvalue (a mesh breaks an O(2) symmetry only
+                    slightly, so the pair splits by far less than the spacing of the spectrum)
+    prefix          PETSc options prefix of the EPS (and of its ST/KSP/PC)
+    """
+
+    nev: int = 6
+    max_nev: int = 64
+    target: float = 0.0
+    tolerance: float = 1e-10
+    max_iterations: int = 500
+    zero_tolerance: float = 1e-9
+    cluster: float = 1e-2
+    prefix: str = "bif_eps_"
+
+    def __post_init__(self):
+        if not (1 <= self.nev <= self.max_nev):
+            raise InputError(f"stability setting nev = {self.nev} must lie in [1, max_nev = {self.max_nev}]")
+        for name in ("tolerance", "zero_tolerance", "cluster"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"stability setting {name} = {value!r} must be a positive number")
+
+
+@dataclass
+class Mode:
+    """An eigenvector: field part (a ghosted field Vec), scalar part, eigenvalue."""
+
+    value: complex
+    u: PETSc.Vec
+    s: np.ndarray
+
+    def destroy(self) -> None:
+        self.u.destroy()
+
+
+@dataclass
+class Stability:
+    """The computed eigenvalues (by descending real part) and what follows from them."""
+
+    eigenvalues: np.ndarray
+    n_unstable: int
+    window: float
+    count: str = "window"  # how n_unstable was counted: "inertia" (exact) or "window"
+    modes: list[Mode] = field(default_factory=list)
+    seconds: float = 0.0
+    iterations: int = 0
+
+    def crossing_value(self, index: int) -> float:
+        """Re lambda of the index-th eigenvalue by descending real part (0-based)."""
+        return float(self.eigenvalues[index].real)
+
+    def as_record(self) -> dict:
+        return {"eigenvalues_re": [float(v.real) for v in self.eigenvalues],
+                "eigenvalues_im": [float(v.imag) for v in self.eigenvalues],
+                "n_unstable": self.n_unstable, "count": self.count, "window": self.window}
+
+    def destroy(self) -> None:
+        for mode in self.modes:
+            mode.destroy()
+        self.modes = []
+
+
+class StabilitySolver:
+    """The EPS, matrices and vectors of one branch's eigen-analysis, made once and reused."""
+
+    def __init__(self, problem: BifurcationProblem, settings: StabilitySettings = StabilitySettings()):
+        if problem.mass is None:
+            raise InputError("stability needs the problem's mass form (BifurcationProblem.mass)")
+        self.problem, self.settings = problem, settings
+        self.m = problem.n_scalars
+        self.J = _compat.create_matrix(problem.jacobian)
+        self.mass_form = problem.bilinear("mass")
+        self.M = _compat.create_matrix(self.mass_form)
+        self.inner_form = problem.bilinear("inner_product")
+        self.inner = None if self.inner_form is None else _compat.create_matrix(self.inner_form)
+        self.b = _assemble.create_vector(problem.F)
+        self.cols = [self.b.duplicate() for _ in range(self.m)]
+        self.rows = [self.b.duplicate() for _ in range(self.m)]
+        self.A = BorderedMatrix(self.J, self.m)
+        self.B = BorderedMatrix(self.M, self.m)
+        self.eps = SLEPc.EPS().create(problem.comm)
+        self.eps.setOptionsPrefix(settings.prefix)
+        self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
+        self.eps.setType(SLEPc.EPS.Type.KRYLOVSCHUR)
+        self.eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
+        self.eps.setTarget(settings.target)
+        self.eps.setTolerances(settings.tolerance, settings.max_iterations)
+        st = self.eps.getST()
+        st.setType(SLEPc.ST.Type.SINVERT)
+        ksp = st.getKSP()
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("lu")
+        if PETSc.Sys.hasExternalPackage("mumps"):
+            pc.setFactorSolverType("mumps")
+        self.K = BorderedMatrix(self.J, self.m)
+        self._inertia_ksp = None
+        self.nev = settings.nev
+        self._hint: list[PETSc.Vec] = []
+        self._xr, self._xi = None, None
+        self._configured = False
+        self.counts = {"solves": 0, "restarts": 0}
+        self.seconds = {"assemble": 0.0, "eigen": 0.0}
+
+    # -- assembly at the loaded state ------------------------------------------------------
+    def _vector(self, vec, form, bc_rows_zero: bool) -> None:
+        with vec.localForm() as local:
+            local.set(0.0)
+        if form is not None:
+            _assemble.assemble_vector(vec, form)
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if bc_rows_zero:
+            _assemble.set_bc(vec, self.problem.bcs, scale=0.0)
+
+    def _scalar(self, form) -> float:
+        return 0.0 if form is None else self.problem.comm.allreduce(_compat.assemble_scalar(form))
+
+    def _matrix(self, A, form, diagonal: float) -> None:
+        A.zeroEntries()
+        _assemble.assemble_matrix(A, form, bcs=self.problem.bcs, diagonal=diagonal)
+        A.assemble()
+
+    def _assemble(self) -> None:
+        p = self.problem
+        started = time.perf_counter()
+        self._matrix(self.J, p.jacobian, 1.0)
+        self._matrix(self.M, self.mass_form, 0.0)  # no mass on Dirichlet rows
+        for k in range(self.m):
+            self._vector(self.cols[k], p.F_s[k], True)
+            self._vector(self.rows[k], p.G_u[k], False)
+        D = np.array([[self._scalar(form) for form in row] for row in p.G_s]).reshape(self.m, self.m)
+        A = self.A.update(self.J, self.cols, self.rows, D)
+        A.scale(-1.0)
+        self.B.update(self.M)
+        if self.inner is not None:
+            self._matrix(self.inner, self.inner_form, 0.0)
+        self.seconds["assemble"] += time.perf_counter() - started
+
+    # -- the eigen-solve ---------------------------------------------------------------------
+    def compute(self, keep_modes: bool = False) -> Stability:
+        """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked)."""
+        self._assemble()
+        started = time.perf_counter()
+        inertia = self._inertia_count() if self._symmetric() else None
+        self.eps.setOperators(self.A.mat, self.B.mat)
+        if not self._configured:
+            self.eps.setDimensions(self.nev)
+            self.eps.setFromOptions()  # the options database overrides the defaults set above
+            self.nev = self.eps.getDimensions()[0]
+            self._configured = True
+        while True:
+            self.eps.setDimensions(self.nev, PETSc.DECIDE)
+            if self._hint:
+                self.eps.setInitialSpace(self._hint)
+            self.eps.solve()
+            self.counts["solves"] += 1
+            converged = self.eps.getConverged()
+            if converged < 1:
+                reason = self.eps.getConvergedReason()
+                raise ConvergenceError(f"eigen-solve found no eigenpair (SLEPc reason {reason}, "
+                                       f"{self.eps.getIterationNumber()} restarts)")
+            values = np.array([self.eps.getEigenvalue(i) for i in range(converged)], dtype=complex)
+            if not np.all(np.isfinite(values)):
+                raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
+            scale = float(np.max(np.abs(values - self.settings.target)))
+            unstable = values.real > self.settings.zero_tolerance * scale
+            if inertia is None and unstable.all() and self.nev < self.settings.max_nev:
+                self.nev = min(2 * self.nev, self.settings.max_nev)
+                log.info("all %d computed eigenvalues unstable: widening the window to nev = %d", converged, self.nev)
+                continue
+            break
+        order = np.argsort(-values.real, kind="stable")
+        self._set_hint(order)
+        modes = [self._mode(i, values[i]) for i in order] if keep_modes else []
+        self.counts["restarts"] += self.eps.getIterationNumber()
+        seconds = time.perf_counter() - started
+        self.seconds["eigen"] += seconds
+        n_unstable, count = (int(unstable.sum()), "window") if inertia is None else (inertia, "inertia")
+        return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber())
+
+    def _symmetric(self) -> bool:
+        """J symmetric (to round-off) and each border column parallel to its constraint row."""
+        tolerance = 1e-12 * self.J.norm(PETSc.NormType.INFINITY)
+        if not self.J.isSymmetric(tolerance):
+            return False
+        for col, row in zip(self.cols, self.rows):
+            scale = col.norm() * row.norm()
+            if scale == 0 or abs(abs(col.dot(row)) - scale) > 1e-12 * scale:
+                return False
+        return True
+
+    def _inertia_count(self) -> int:
+        """Negative pivots of [[J, G_u^T], [G_u, 0]] minus the constraints (see the module's doc)."""
+        K = self.K.update(self.J, self.rows, self.rows)
+        if self._inertia_ksp is None:
+            ksp = self._inertia_ksp = PETSc.KSP().create(self.problem.comm)
+            ksp.setOptionsPrefix(self.settings.prefix + "inertia_")
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            ksp.setOperators(K)
+            pc.setFactorSetUpSolverType()
+            factor = pc.getFactorMatrix()
+            factor.setMumpsIcntl(13, 1)  # in parallel, inertia is reported only without ScaLAPACK at the root
+            factor.setMumpsIcntl(24, 1)  # and only with null-pivot detection (exactly singular at branch points)
+        self._inertia_ksp.setOperators(K)
+        self._inertia_ksp.setUp()
+        negative = self._inertia_ksp.getPC().getFactorMatrix().getInertia()[0]
+        return int(negative) - self.m
+
+    def _vectors(self):
+        if self._xr is None:
+            self._xr, self._xi = self.A.mat.createVecs()[0], self.A.mat.createVecs()[0]
+        return self._xr, self._xi
+
+    def _set_hint(self, order) -> None:
+        for vec in self._hint:
+            vec.destroy()
+        self._hint = []
+        xr, xi = self._vectors()
+        for i in order[: self.nev]:
+            self.eps.getEigenvector(int(i), xr, xi)
+            self._hint.append(xr.copy())
+
+    def _mode(self, index: int, value: complex) -> Mode:
+        xr, xi = self._vectors()
+        self.eps.getEigenvector(int(index), xr, xi)
+        u = self.b.duplicate()
+        s = self.A.split(xr, u)
+        size = self.norm(u)
+        if size > 0:
+            u.scale(1.0 / size)
+            s = s / size
+        return Mode(complex(value), u, s)
+
+    def norm(self, u: PETSc.Vec) -> float:
+        """The field's norm in the problem's inner product (Euclidean/N without one)."""
+        if self.inner is None:
+            return float(np.sqrt(u.dot(u) / u.getSize()))
+        work = u.duplicate()
+        self.inner.mult(u, work)
+        value = float(np.sqrt(max(work.dot(u), 0.0)))
+        work.destroy()
+        return value
+
+    def left_null_vector(self, right: Mode, steps: int = 2) -> tuple[PETSc.Vec, np.ndarray]:
+        """(field, scalars) of the left null vector of the bordered Jacobian at a singular point:
+        inverse iteration with its transpose, on the factorisation of the last compute()."""
+        ksp = self.eps.getST().getKSP()
+        w, work = self._vectors()
+        self.A.join(right.u, right.s, w)
+        for _ in range(steps):
+            ksp.solveTranspose(w, work)
+            work.normalize()
+            work.copy(w)
+        field = self.b.duplicate()
+        return field, self.A.split(w, field)
+
+    def destroy(self) -> None:
+        self.eps.destroy()
+        if self._inertia_ksp is not None:
+            self._inertia_ksp.destroy()
+        self.K.destroy()
+        for obj in (self.J, self.M, self.inner, self.b, *self.cols, *self.rows, self._xr, self._xi, *self._hint):
+            if obj is not None:
+                obj.destroy()
+        self.A.destroy()
+        self.B.destroy()
+
+
+def second_variation_forms(problem: BifurcationProblem):
+    """Compiled forms of d^2/dt^2 (F, G)(u + t phi, s + t phi_s) at t = 0, with the direction held in
+    (phi Function, phi_s Constants) that the caller sets: (phi, phi_s, F_form, [G_forms]); built
+    once per problem."""
+    from dolfinx import fem
+
+    if "second_variation" in problem._cache:
+        return problem._cache["second_variation"]
+
+    V = problem.u.function_space
+    phi = fem.Function(V)
+    phi_s = [fem.Constant(V.mesh, PETSc.ScalarType(0.0)) for _ in range(problem.n_scalars)]
+
+    def directional(form):
+        result = ufl.derivative(form, problem.u, phi)
+        for c, direction in zip(problem.scalars.values(), phi_s):
+            result = result + _times(diff_constant(form, c), direction)
+        return result
+
+    def second(form):
+        return directional(directional(form))
+
+    F2 = problem._form(("D2F",), lambda: second(problem.residual))
+    G2 = [problem._form(("D2G", j), lambda g=g: second(g)) for j, g in enumerate(problem.constraints)]
+    problem._cache["second_variation"] = phi, phi_s, F2, G2
+    return phi, phi_s, F2, G2
+
+
+def _times(form, factor):
+    from ufl.algorithms.map_integrands import map_integrands
+
+    return map_integrands(lambda integrand: factor * integrand, form)
