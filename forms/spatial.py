@@ -46,7 +46,8 @@ from forms import closures as cl
 from forms.homogeneous import homogeneous_state
 from forms.parameters import ModelParameters
 
-__all__ = ["Domain", "SpatialModel", "spatial_model", "dispersion", "marginal_k2", "UNKNOWNS", "MASSES"]
+__all__ = ["Domain", "SpatialModel", "spatial_model", "dispersion", "marginal_k2", "finite_size_spinodal",
+           "mode_wavenumber", "UNKNOWNS", "MASSES"]
 
 UNKNOWNS = ("log", "zeta")
 MASSES = ("thermal", "l2")
@@ -136,9 +137,7 @@ def _disk(comm, radius: float, size: float, degree: int):
     the boundary does not cap P2's convergence rate."""
     import gmsh
 
-    started = gmsh.isInitialized()
-    if not started:
-        gmsh.initialize()
+    gmsh.initialize()
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("disk")
@@ -153,8 +152,7 @@ def _disk(comm, radius: float, size: float, degree: int):
         mesh = _compat.gmsh_model_to_mesh(gmsh.model, comm, 0, gdim=2)[0]
         gmsh.model.remove()
     finally:
-        if not started:
-            gmsh.finalize()
+        gmsh.finalize()
     return mesh
 
 
@@ -177,6 +175,24 @@ class SpatialModel:
         n = _compat.owned_size(self.problem.u.function_space)
         values = self.problem.u.x.array[:n]
         return np.exp(values) if self.unknown == "log" else values - 1.0
+
+    def zeta_expression(self):
+        """zeta as a UFL expression of the unknown (for output)."""
+        u = self.problem.u
+        return 1 + ufl.exp(u) if self.unknown == "log" else u
+
+    def gather_field(self, vec) -> tuple[np.ndarray, np.ndarray, None]:
+        """(dof coordinates (n, gdim), values) of a field Vec, gathered on rank 0 (empty elsewhere)."""
+        V = self.problem.u.function_space
+        n = _compat.owned_size(V)
+        gdim = self.mesh.geometry.dim
+        coordinates = V.tabulate_dof_coordinates()[:n, :gdim]
+        values = vec.getArray(readonly=True)[:n].copy()
+        comm = self.mesh.comm
+        parts = comm.gather((coordinates, values), root=0)
+        if comm.rank != 0:
+            return np.zeros((0, gdim)), np.zeros(0), None
+        return np.vstack([c for c, _ in parts]), np.concatenate([v for _, v in parts]), None
 
     def set_homogeneous(self, f: float, gamma: float | None = None) -> None:
         """Load the homogeneous state at (f, gamma) (P from the 0D solver)."""
@@ -295,3 +311,40 @@ def dispersion(params: ModelParameters, f, k, gamma=None) -> np.ndarray:
     """Growth rate lambda(k) = -(F k^2 + dPhi/dzeta|_P)/m of the mode of wavenumber k (thermal mass)."""
     F, phi_zeta, m = _homogeneous_derivatives(params, f, gamma)
     return -(F * np.asarray(k) ** 2 + phi_zeta) / m
+
+
+def finite_size_spinodal(params: ModelParameters, k: float, gamma=None, xtol: float = 1e-14) -> float:
+    """The filling fraction beyond the bulk spinodal where the mode of wavenumber k turns unstable:
+    F k^2 + dPhi/dzeta|_P = 0 on the homogeneous branch (the analytic first branch point of a
+    domain whose lowest Neumann wavenumber is k). Raises InputError where there is none below f = 1."""
+    from scipy.optimize import brentq
+
+    from forms.homogeneous import spinodal
+
+    gamma = params.gamma if gamma is None else gamma
+    bulk = float(spinodal(params, gamma).f[0])
+    if not np.isfinite(bulk):
+        raise InputError(f"no spinodal at gamma = {gamma:g}: the homogeneous state is stable at every f")
+    excess = lambda f: float(marginal_k2(params, f, gamma)) - k**2
+    high = 1.0 - 1e-9
+    if excess(high) < 0:
+        raise InputError(f"the mode k = {k:g} stays stable up to f = {high}")
+    return brentq(excess, bulk, high, xtol=xtol, rtol=4 * np.finfo(float).eps)
+
+
+def mode_wavenumber(model: SpatialModel, mode_u) -> float:
+    """k of a mode from its Rayleigh quotient, k^2 = int |grad v|^2 / int v^2 (v the field part, a Vec)."""
+    problem = model.problem
+    cache = problem._cache
+    if "rayleigh" not in cache:
+        V = problem.u.function_space
+        v = fem.Function(V)
+        dx = ufl.dx(domain=V.mesh, metadata={"quadrature_degree": 2 * model.domain.degree})
+        cache["rayleigh"] = (v, _compat.compile_form(ufl.inner(ufl.grad(v), ufl.grad(v)) * dx),
+                             _compat.compile_form(v * v * dx))
+    v, stiffness, mass = cache["rayleigh"]
+    mode_u.copy(_compat.petsc_vector(v))
+    _compat.scatter_forward(v)
+    comm = model.mesh.comm
+    top, bottom = (comm.allreduce(_compat.assemble_scalar(form)) for form in (stiffness, mass))
+    return math.sqrt(max(top, 0.0) / bottom)

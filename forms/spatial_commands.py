@@ -1,0 +1,258 @@
+"""The `branches` subcommand: the spatial problem on a mesh, its homogeneous branch continued in f,
+the spectrum along it, and its branch points (the finite-size spinodal and the modes after it)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bifurcation.cli import Command, Report, count, number
+from bifurcation.errors import InputError
+from forms.commands import add_model_options, model_from_args
+from forms.parameters import ParameterError
+
+__all__ = ["COMMANDS"]
+
+log = logging.getLogger(__name__)
+STREAM = "branches.jsonl"
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("domain and discretisation")
+    group.add_argument("--dim", type=int, choices=(1, 2), default=1, help="1: an interval; 2: a rectangle or a disk (default 1)")
+    group.add_argument("--domain", choices=("rectangle", "disk"), default="rectangle",
+                       help="the 2D domain (default rectangle; ignored in 1D)")
+    group.add_argument("--length", type=number("0 < L <= 1e7"), metavar="L",
+                       help="interval length, rectangle side or disk diameter, in particle diameters (default 100 in 1D, 20 in 2D)")
+    group.add_argument("--width", type=number("0 < W <= 1e7"), metavar="W",
+                       help="the rectangle's other side (default 0.6 L, so that its first modes are simple)")
+    group.add_argument("--cells", type=count(1), metavar="N",
+                       help="cells along the length (the disk: cell size L/N; default 4 per diameter in 1D, 2 in 2D)")
+    group.add_argument("--degree", type=int, choices=(1, 2), default=1, help="Lagrange degree (default 1)")
+    group = parser.add_argument_group("continuation")
+    group.add_argument("--f-start", type=number("0 < f < 1"), default=0.5, metavar="F", help="first f (default 0.5)")
+    group.add_argument("--f-stop", type=number("0 < f < 1"), default=0.95, metavar="F", help="last f (default 0.95)")
+    group.add_argument("--step", type=number("1e-6 <= step <= 0.2"), default=0.05, metavar="H",
+                       help="largest arclength step (default 0.05)")
+    group.add_argument("--max-steps", type=count(1), default=1000, metavar="N", help="at most N steps (default 1000)")
+    group.add_argument("--nev", type=count(1), default=6, metavar="K",
+                       help="eigenvalues computed nearest zero at every point (default 6)")
+    add_model_options(parser)
+
+
+def _domain(args):
+    from forms.spatial import Domain
+
+    dim = args.dim
+    shape = "interval" if dim == 1 else args.domain
+    length = args.length if args.length is not None else (100.0 if dim == 1 else 20.0)
+    if args.width is not None and shape != "rectangle":
+        raise InputError("--width applies to --dim 2 --domain rectangle only")
+    cells = args.cells if args.cells is not None else max(1, round(length * (4 if dim == 1 else 2)))
+    return Domain(dim, shape, float(length), args.width, int(cells), args.degree)
+
+
+def _run(args: argparse.Namespace) -> Report:
+    from mpi4py import MPI
+
+    from bifurcation import _compat
+    from bifurcation.continuation import ContinuationSettings, continuation
+    from bifurcation.eigen import StabilitySettings, StabilitySolver
+    from forms.spatial import spatial_model
+
+    params = model_from_args(args)
+    for option, value in (("--f-start", args.f_start), ("--f-stop", args.f_stop)):
+        if not 0 < value < 1:
+            raise InputError(f"{option} {value!r} is outside the allowed range: 0 < f < 1")
+    if args.f_start == args.f_stop:
+        raise InputError("--f-start and --f-stop must differ")
+    if not 1e-6 <= args.step <= 0.2:
+        raise InputError(f"--step {args.step!r} is outside the allowed range: 1e-6 <= step <= 0.2")
+    domain = _domain(args)
+    comm = MPI.COMM_WORLD
+    started = time.perf_counter()
+    try:
+        model = spatial_model(params, domain, args.f_start, comm=comm)
+    except ParameterError as error:
+        raise InputError(error.for_option(f"--{error.name}")) from None
+    problem = model.problem
+    log.info("%s, %d cells, P%d: %d unknowns on %d rank(s); homogeneous branch from f = %g to %g",
+             _describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, args.f_start, args.f_stop)
+    solver = StabilitySolver(problem, StabilitySettings(nev=args.nev))
+    out = None if args.out is None else Path(args.out)
+    series = None
+    if out is not None:
+        from bifurcation.fields import FieldSeries
+
+        series = FieldSeries(out / "homogeneous.xdmf", model.mesh, {"zeta": model.zeta_expression()})
+
+    def on_point(system, point, state):
+        if series is not None:
+            series.write(float(point.index))
+        stability = point.stability
+        log.info("f = %.10f  p = %.8g  unstable %d  (%d Newton iterations)", point.parameters["f"],
+                 point.functionals["p"], stability["n_unstable"], point.newton_iterations)
+
+    settings = ContinuationSettings(step=min(args.step, 0.02), max_step=args.step, max_steps=args.max_steps,
+                                    direction=1 if args.f_stop > args.f_start else -1)
+    setup = time.perf_counter() - started
+    branch = continuation(problem, "f", (args.f_start, args.f_stop), settings, stability=solver,
+                          stream=None if out is None else out / STREAM, on_point=on_point, keep_event_states=False)
+    points = branch.points
+    homogeneous = {"f": [p.parameters["f"] for p in points], "p": [p.functionals["p"] for p in points],
+                   "n_unstable": [p.stability["n_unstable"] for p in points],
+                   "count": [p.stability["count"] for p in points],
+                   "eigenvalues": [p.stability["eigenvalues_re"] for p in points],
+                   "newton_iterations": [p.newton_iterations for p in points]}
+    bifurcations, modes = [], []
+    neumann = domain.neumann_modes(max(8, 2 * len(branch.branch_points)))
+    for index, bp in enumerate(branch.branch_points):
+        from forms.spatial import finite_size_spinodal, mode_wavenumber
+
+        ks = [mode_wavenumber(model, mode.u) for mode in bp.modes]
+        entry = {"f": bp.value, "p": bp.record["functionals"]["p"], "gamma": bp.record["parameters"]["gamma"],
+                 "kind": bp.kind, "k": ks[0], "k_modes": ks, "multiplicity": bp.multiplicity,
+                 "parameter_error": bp.record["parameter_error"], "quadratic_coefficient": bp.quadratic_coefficient,
+                 "n_unstable_before": bp.count_before, "n_unstable_after": bp.count_after,
+                 "eigenvalues": [float(v.real) for v in bp.eigenvalues], "eps_min": bp.record["observables"]["eps_min"]}
+        # the Neumann mode of the domain nearest the computed one, and where the dispersion
+        # relation F k^2 + dPhi/dzeta = 0 puts its branch point (no mesh: the 0D closures)
+        k_exact, multiplicity, label = min(neumann, key=lambda mode: abs(mode[0] - ks[0]))
+        entry.update({"mode": label, "k_exact": k_exact, "multiplicity_exact": multiplicity})
+        try:
+            entry["f_analytic"] = finite_size_spinodal(params, k_exact)
+        except InputError:
+            entry["f_analytic"] = None
+        bifurcations.append(entry)
+        modes.append([model.gather_field(mode.u) for mode in bp.modes])
+        if series is not None:
+            from dolfinx import fem
+
+            for j, mode in enumerate(bp.modes):
+                function = fem.Function(problem.u.function_space)
+                mode.u.copy(_compat.petsc_vector(function))
+                _compat.scatter_forward(function)
+                series.write_function(function, f"mode_{index}_{j}", 0.0)
+        bp.destroy()
+    if series is not None:
+        series.close()
+    solver.destroy()
+    seconds = branch.seconds
+    total = time.perf_counter() - started
+    timing = {"setup_s": setup, "assembly_s": seconds.get("assemble", 0.0) + seconds.get("eigen_assemble", 0.0),
+              "factorisation_s": seconds.get("factor", 0.0), "solves_s": seconds.get("solve", 0.0),
+              "eigen_s": seconds.get("eigen_eigen", 0.0), "continuation_s": seconds.get("total", 0.0)}
+    timing["python_s"] = timing["continuation_s"] - sum(timing[k] for k in ("assembly_s", "factorisation_s", "solves_s", "eigen_s"))
+    timing["total_s"] = total
+    data = {"homogeneous": homogeneous, "bifurcations": bifurcations, "branches": [],
+            "domain": {"dim": domain.dim, "shape": domain.shape, "length": domain.length,
+                       "width": domain.rect_width if domain.shape == "rectangle" else None, "cells": domain.cells,
+                       "degree": domain.degree, "unknowns": problem.size() + 1, "ranks": comm.size},
+            "neumann_modes": [{"k": k, "multiplicity": mult, "mode": label} for k, mult, label in domain.neumann_modes(6)],
+            "stop_reason": branch.stop_reason, "counts": branch.counts, "timing": timing,
+            "preset": args.preset, "params": params.as_dict(),
+            "stream": None if out is None else str(out / STREAM)}
+    summary = _summary(data, domain)
+    figures = {"branches.png": lambda path: _plot_branch(data, path),
+               "eigenvalues.png": lambda path: _plot_eigenvalues(data, path)}
+    if modes:
+        figures["modes.png"] = lambda path: _plot_modes(data, modes, path)
+    return Report(summary, data, figures)
+
+
+def _describe(domain) -> str:
+    if domain.shape == "interval":
+        return f"interval of length {domain.length:g}"
+    if domain.shape == "rectangle":
+        return f"rectangle {domain.length:g} x {domain.rect_width:g}"
+    return f"disk of diameter {domain.length:g}"
+
+
+def _summary(data: dict, domain) -> str:
+    h = data["homogeneous"]
+    lines = [f"homogeneous branch on a {_describe(domain)} ({domain.cells} cells, P{domain.degree}, "
+             f"{data['domain']['unknowns']} unknowns): {len(h['f'])} points from f = {h['f'][0]:.12g} to {h['f'][-1]:.12g} "
+             f"({data['stop_reason']}), {data['timing']['total_s']:.2f} s"]
+    if not data["bifurcations"]:
+        lines.append("  no eigenvalue crosses zero: the homogeneous state keeps its stability")
+    for b in data["bifurcations"]:
+        analytic = "" if b["f_analytic"] is None else f"; dispersion relation: {b['f_analytic']:.12g}"
+        lines.append(f"  {b['kind']} at f = {b['f']:.12g} (+- {b['parameter_error']:.1e}{analytic}), p = {b['p']:.10g}, "
+                     f"mode {b['mode']} (k = {b['k']:.6g}), multiplicity {b['multiplicity']}, "
+                     f"unstable {b['n_unstable_before']} -> {b['n_unstable_after']}")
+    return "\n".join(lines)
+
+
+def _plot_branch(data: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6.4, 4.4), layout="constrained")
+    axes = figure.subplots()
+    h = data["homogeneous"]
+    f, p, unstable = np.array(h["f"]), np.array(h["p"]), np.array(h["n_unstable"]) > 0
+    # stable solid, unstable dashed, each drawn over the segments whose both ends share the property
+    for flag, style, label in ((False, "-", "homogeneous, stable"), (True, "--", "homogeneous, unstable")):
+        segment = np.where(unstable[:-1] == flag, 1.0, np.nan) * np.ones_like(f[:-1])
+        xs = np.column_stack([f[:-1], f[1:], np.full(len(f) - 1, np.nan)]).ravel()
+        ys = np.column_stack([p[:-1] * segment, p[1:] * segment, np.full(len(f) - 1, np.nan)]).ravel()
+        axes.plot(xs, ys, "C0" + style, lw=1.4, label=label)
+    for i, b in enumerate(data["bifurcations"]):
+        axes.plot([b["f"]], [b["p"]], "o" if b["kind"] == "pitchfork" else "s", color="C3", ms=5,
+                  label="branch points" if i == 0 else None)
+    axes.set_xlabel(r"filling fraction $f$")
+    axes.set_ylabel(r"pressure $p$")
+    d = data["domain"]
+    axes.set_title(f"{data['preset']}, $\\Gamma$ = {data['params']['gamma']:g}, {d['shape']} L = {d['length']:g}", fontsize=10)
+    axes.legend(fontsize=8)
+    figure.savefig(path, format="png", dpi=120)
+
+
+def _plot_eigenvalues(data: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6.4, 4.4), layout="constrained")
+    axes = figure.subplots()
+    h = data["homogeneous"]
+    for f, values in zip(h["f"], h["eigenvalues"]):
+        axes.plot([f] * len(values), values, ".", color="C0", ms=3)
+    axes.axhline(0.0, color="k", lw=0.6)
+    for b in data["bifurcations"]:
+        axes.axvline(b["f"], color="C3", lw=0.5, ls=":")
+    axes.set_xlabel(r"filling fraction $f$")
+    axes.set_ylabel(r"growth rate $\lambda$ (eigenvalues nearest 0)")
+    axes.set_title("spectrum along the homogeneous branch (> 0: unstable)", fontsize=10)
+    figure.savefig(path, format="png", dpi=120)
+
+
+def _plot_modes(data: dict, modes: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    shown = modes[:6]
+    columns = max(len(group) for group in shown)
+    figure = Figure(figsize=(3.2 * columns + 0.4, 2.4 * len(shown)), layout="constrained")
+    grid = figure.subplots(len(shown), columns, squeeze=False)
+    for row, (group, b) in enumerate(zip(shown, data["bifurcations"])):
+        for column in range(columns):
+            axes = grid[row][column]
+            if column >= len(group):
+                axes.set_axis_off()
+                continue
+            x, values, cells = group[column]
+            if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
+                order = np.argsort(x[:, 0])
+                axes.plot(x[order, 0], values[order], "C0-")
+                axes.set_xlabel("x")
+            else:
+                axes.tripcolor(x[:, 0], x[:, 1], values, shading="gouraud", cmap="RdBu_r")
+                axes.set_aspect("equal")
+            axes.set_title(f"f = {b['f']:.6f}, k = {b['k_modes'][column]:.4g}", fontsize=8)
+    figure.suptitle("critical modes at the branch points", fontsize=10)
+    figure.savefig(path, format="png", dpi=110)
+
+
+COMMANDS = [Command("branches", "spatial problem on a mesh: homogeneous branch, its spectrum and branch points",
+                    _arguments, _run)]
