@@ -146,6 +146,14 @@ class StabilitySolver:
         self.rows = [self.b.duplicate() for _ in range(self.m)]
         self.A = BorderedMatrix(self.J, self.m)
         self.B = BorderedMatrix(self.M, self.m)
+        # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
+        # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
+        for role in ("st_", "inertia_"):
+            _default_option(f"{settings.prefix}{role}mat_mumps_icntl_14", 100)
+        # MUMPS reports the inertia only with null-pivot detection (K is exactly singular at branch
+        # points) and, in parallel, without ScaLAPACK at the root front
+        _default_option(f"{settings.prefix}inertia_mat_mumps_icntl_24", 1)
+        _default_option(f"{settings.prefix}inertia_mat_mumps_icntl_13", 1)
         self.eps = SLEPc.EPS().create(problem.comm)
         self.eps.setOptionsPrefix(settings.prefix)
         self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
@@ -228,6 +236,10 @@ class StabilitySolver:
                 raise ConvergenceError(f"eigen-solve found no eigenpair (SLEPc reason {reason}, "
                                        f"{self.eps.getIterationNumber()} restarts)")
             values = np.array([self.eps.getEigenvalue(i) for i in range(converged)], dtype=complex)
+            # SLEPc may converge more pairs than asked for, depending on the run: keep the nev nearest
+            # the target, so that results do not depend on the number of ranks
+            nearest = np.argsort(np.abs(values - self.settings.target), kind="stable")[: self.nev]
+            values = values[nearest]
             if not np.all(np.isfinite(values)):
                 raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
             scale = float(np.max(np.abs(values - self.settings.target)))
@@ -238,8 +250,9 @@ class StabilitySolver:
                 continue
             break
         order = np.argsort(-values.real, kind="stable")
-        self._set_hint(order)
-        modes = [self._mode(i, values[i]) for i in order] if keep_modes else []
+        pairs = nearest[order]  # SLEPc's indices of the kept pairs
+        self._set_hint(pairs)
+        modes = [self._mode(i, v) for i, v in zip(pairs, values[order])] if keep_modes else []
         self.counts["restarts"] += self.eps.getIterationNumber()
         seconds = time.perf_counter() - started
         self.seconds["eigen"] += seconds
@@ -267,11 +280,7 @@ class StabilitySolver:
             pc = ksp.getPC()
             pc.setType("cholesky")
             pc.setFactorSolverType("mumps")
-            ksp.setOperators(K)
-            pc.setFactorSetUpSolverType()
-            factor = pc.getFactorMatrix()
-            factor.setMumpsIcntl(13, 1)  # in parallel, inertia is reported only without ScaLAPACK at the root
-            factor.setMumpsIcntl(24, 1)  # and only with null-pivot detection (exactly singular at branch points)
+            ksp.setFromOptions()
         self._inertia_ksp.setOperators(K)
         self._inertia_ksp.setUp()
         negative = self._inertia_ksp.getPC().getFactorMatrix().getInertia()[0]
@@ -287,7 +296,7 @@ class StabilitySolver:
             vec.destroy()
         self._hint = []
         xr, xi = self._vectors()
-        for i in order[: self.nev]:
+        for i in order:
             self.eps.getEigenvector(int(i), xr, xi)
             self._hint.append(xr.copy())
 
@@ -335,6 +344,13 @@ class StabilitySolver:
                 obj.destroy()
         self.A.destroy()
         self.B.destroy()
+
+
+def _default_option(name: str, value) -> None:
+    """Set a PETSc option unless the user did (command line or PETSC_OPTIONS)."""
+    options = PETSc.Options()
+    if not options.hasName(name):
+        options.setValue(name, value)
 
 
 def second_variation_forms(problem: BifurcationProblem):

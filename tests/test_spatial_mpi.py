@@ -1,0 +1,65 @@
+"""The spatial problem under MPI: the same spectra and branch points on 1, 2 and 3 ranks."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_env
+
+MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
+
+
+def _branches(ranks: int, *args: str) -> dict:
+    command = [*MPIRUN, "-n", str(ranks), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
+    done = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout)
+
+
+@pytest.mark.parametrize("args", [("--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84"),
+                                  ("--dim", "2", "--length", "16", "--cells", "16", "--f-start", "0.82", "--f-stop", "0.86")])
+def test_branch_points_are_the_same_on_1_2_3_ranks(args):
+    runs = [_branches(ranks, *args) for ranks in (1, 2, 3)]
+    assert [run["domain"]["ranks"] for run in runs] == [1, 2, 3]
+    found = [[(b["kind"], b["multiplicity"]) for b in run["bifurcations"]] for run in runs]
+    assert found[0] and found.count(found[0]) == 3
+    where = np.array([[b["f"] for b in run["bifurcations"]] for run in runs])
+    assert np.ptp(where, axis=0).max() < 1e-10
+    counts = [run["homogeneous"]["n_unstable"] for run in runs]
+    assert counts.count(counts[0]) == 3
+    first = np.array([run["homogeneous"]["eigenvalues"][0][:3] for run in runs])
+    assert np.ptp(first, axis=0).max() < 1e-10 * np.abs(first).max()
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("dim", [1, 2])
+def test_distributed_spectrum_and_branch_point_match_each_rank_alone(comm, dim):
+    from mpi4py import MPI
+
+    from bifurcation.continuation import ContinuationSettings, continuation
+    from bifurcation.eigen import StabilitySolver
+    from forms.parameters import preset
+    from forms.spatial import Domain, finite_size_spinodal, spatial_model
+
+    params = preset("fig3")
+    domain = Domain(1, "interval", 40.0, None, 120, 1) if dim == 1 else Domain(2, "rectangle", 12.0, None, 12, 1)
+    target = finite_size_spinodal(params, math.pi / domain.length)
+
+    def run(communicator):
+        model = spatial_model(params, domain, target - 0.004, comm=communicator)
+        solver = StabilitySolver(model.problem)
+        branch = continuation(model.problem, "f", (target - 0.004, target + 0.004),
+                              ContinuationSettings(step=0.002, max_step=0.002), stability=solver)
+        solver.destroy()
+        return branch
+
+    shared, alone = run(comm), run(MPI.COMM_SELF)
+    same = (len(shared.branch_points) == len(alone.branch_points) == 1
+            and abs(shared.branch_points[0].value - alone.branch_points[0].value) < 1e-10
+            and np.allclose(shared.points[0].stability["eigenvalues_re"], alone.points[0].stability["eigenvalues_re"],
+                            rtol=1e-9)
+            and [p.stability["n_unstable"] for p in shared.points] == [p.stability["n_unstable"] for p in alone.points])
+    assert comm.allreduce(bool(same), op=MPI.LAND)
