@@ -311,15 +311,18 @@ class StabilitySolver:
             s = s / size
         return Mode(complex(value), u, s)
 
-    def norm(self, u: PETSc.Vec) -> float:
-        """The field's norm in the problem's inner product (Euclidean/N without one)."""
+    def inner_dot(self, a: PETSc.Vec, b: PETSc.Vec) -> float:
+        """Fields a and b in the problem's inner product (Euclidean/N without one), as last assembled."""
         if self.inner is None:
-            return float(np.sqrt(u.dot(u) / u.getSize()))
-        work = u.duplicate()
-        self.inner.mult(u, work)
-        value = float(np.sqrt(max(work.dot(u), 0.0)))
+            return float(a.dot(b) / a.getSize())
+        work = a.duplicate()
+        self.inner.mult(a, work)
+        value = float(work.dot(b))
         work.destroy()
         return value
+
+    def norm(self, u: PETSc.Vec) -> float:
+        return float(np.sqrt(max(self.inner_dot(u, u), 0.0)))
 
     def left_null_vector(self, right: Mode, steps: int = 2) -> tuple[PETSc.Vec, np.ndarray]:
         """(field, scalars) of the left null vector of the bordered Jacobian at a singular point:
