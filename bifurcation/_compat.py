@@ -1,14 +1,34 @@
 """Differences between dolfinx versions, detected by feature, never by version string.
 
-Written against dolfinx 0.5.2 (Debian 12); later spellings are used where they exist.
+Tested with dolfinx 0.5.2 (Debian 12) and 0.9.0 (Debian 13); docs/compat.md tables what
+differs and how each difference is bridged. Everything else in the project calls dolfinx
+through these functions where the two spell a feature differently.
 """
 from __future__ import annotations
 
+import inspect
+
 from dolfinx import fem
 
-__all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar"]
+__all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
+           "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
+           "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
 
-import dolfinx.fem.petsc as assemble  # assemble_vector, assemble_matrix, apply_lifting, set_bc
+# assemble_vector, assemble_matrix (on an existing Mat) and create_vector: the same in both.
+import dolfinx.fem.petsc as assemble
+
+
+def _keyword(function, new: str, old: str) -> str:
+    """The name under which `function` takes an argument that was renamed from `old` to `new`."""
+    return new if new in inspect.signature(function).parameters else old
+
+
+# dolfinx 0.6 renamed the scale of the lifting and of set_bc to alpha, and fem.form's
+# form_compiler_params/jit_params to form_compiler_options/jit_options.
+_ALPHA = _keyword(assemble.apply_lifting, "alpha", "scale")
+_SET_BC_ALPHA = _keyword(assemble.set_bc, "alpha", "scale")
+_FORM_COMPILER_OPTIONS = _keyword(fem.form, "form_compiler_options", "form_compiler_params")
+_JIT_OPTIONS = _keyword(fem.form, "jit_options", "jit_params")
 
 
 def petsc_vector(function: fem.Function):
@@ -39,13 +59,23 @@ def assemble_scalar(form) -> float:
     return fem.assemble_scalar(form)
 
 
+def apply_lifting(b, forms, bcs, x0=(), alpha: float = 1.0) -> None:
+    """b -= alpha A_j (g_j - x0_j) on the Dirichlet dofs of the bilinear forms `forms`."""
+    assemble.apply_lifting(b, forms, bcs=bcs, x0=list(x0), **{_ALPHA: alpha})
+
+
+def set_bc(b, bcs, x0=None, alpha: float = 1.0) -> None:
+    """b = alpha (g - x0) on the Dirichlet dofs (owned entries only)."""
+    assemble.set_bc(b, bcs, x0, **{_SET_BC_ALPHA: alpha})
+
+
 # -- spatial problems: meshes, expressions, field output ------------------------------------
 # The functions below are what the spatial half of the engine and the granular forms use; each
 # bridges one feature whose spelling differs between dolfinx releases.
 
 def compile_form(form, form_compiler_options: dict | None = None, jit_options: dict | None = None):
     """fem.form with the compiler and JIT options under the names this dolfinx uses."""
-    return fem.form(form, form_compiler_params=form_compiler_options or {}, jit_params=jit_options or {})
+    return fem.form(form, **{_FORM_COMPILER_OPTIONS: form_compiler_options or {}, _JIT_OPTIONS: jit_options or {}})
 
 
 def interval_mesh(comm, cells: int, length: float):
@@ -87,9 +117,30 @@ def xdmf_file(comm, path, mode: str = "w"):
 
 
 def geometry_degree(mesh) -> int:
-    """Polynomial degree of the mesh's coordinate element (1 for straight cells)."""
-    element = mesh.ufl_domain().ufl_coordinate_element()
-    return int(element.degree())
+    """Polynomial degree of the mesh's coordinate element (1 for straight cells).
+
+    The coordinate map's `degree` is the same in both; the UFL route is not (`degree()` is a
+    method of UFL 2022 elements, a property of the basix.ufl elements of UFL 2024).
+    """
+    return int(mesh.geometry.cmap.degree)
+
+
+def output_function(u):
+    """u, or its interpolant into the Lagrange space of the mesh's degree, whichever XDMF accepts.
+
+    dolfinx 0.5's XDMFFile.write_function writes any Function's values at the mesh's nodes; 0.9
+    refuses a Function whose dof layout is not the mesh's (unless it is cell-wise constant).
+    Interpolating here on both keeps the files the same. Scalar Lagrange or DG fields.
+    """
+    V = u.function_space
+    mesh = V.mesh
+    layout, nodes = V.dofmap.dof_layout, mesh.geometry.cmap.create_dof_layout()
+    same_layout = all(layout.num_entity_dofs(d) == nodes.num_entity_dofs(d) for d in range(mesh.topology.dim + 1))
+    if layout.num_dofs == 1 or same_layout:
+        return u
+    out = fem.Function(function_space(mesh, ("Lagrange", geometry_degree(mesh))), name=u.name)
+    out.interpolate(u)
+    return out
 
 
 def owned_size(V) -> int:

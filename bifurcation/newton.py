@@ -158,7 +158,7 @@ class LinearSystem:
             _assemble.assemble_vector(vec, form)
         vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         if bc_rows_zero:
-            _assemble.set_bc(vec, self.problem.bcs, scale=0.0)
+            _compat.set_bc(vec, self.problem.bcs, alpha=0.0)
 
     def residual(self) -> None:
         """b = F (Dirichlet rows u - g) and G at the loaded state."""
@@ -167,9 +167,9 @@ class LinearSystem:
         with self.b.localForm() as local:
             local.set(0.0)
         _assemble.assemble_vector(self.b, p.F)
-        _assemble.apply_lifting(self.b, [p.jacobian], bcs=[p.bcs], x0=[p.x], scale=-1.0)
+        _compat.apply_lifting(self.b, [p.jacobian], bcs=[p.bcs], x0=[p.x], alpha=-1.0)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        _assemble.set_bc(self.b, p.bcs, p.x, -1.0)
+        _compat.set_bc(self.b, p.bcs, p.x, -1.0)
         self.G = np.array([self._scalar(form) for form in p.G])
         self.counts["assemble_F"] += 1
         self.seconds["assemble"] += time.perf_counter() - started

@@ -35,8 +35,7 @@ def diff_constant(form: ufl.Form, constant: fem.Constant) -> ufl.Form:
 def _compiled(form: ufl.Form | None, options: dict):
     if form is None or form.empty():
         return None
-    return fem.form(form, form_compiler_params=options.get("form_compiler_params", {}),
-                    jit_params=options.get("jit_params", {}))
+    return _compat.compile_form(form, options.get("form_compiler_options"), options.get("jit_options"))
 
 
 @dataclass
@@ -50,6 +49,7 @@ class BifurcationProblem:
     scalars      name -> fem.Constant: global scalar unknowns (e.g. a pressure)
     constraints  one rank-0 form per scalar unknown, G_j = 0 at a solution
     functionals  name -> rank-0 form, evaluated (globally) at each point of a branch
+    compile_options  optional {"form_compiler_options": {...}, "jit_options": {...}} for every form
     """
 
     residual: ufl.Form
