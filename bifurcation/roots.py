@@ -29,7 +29,7 @@ def bracketed_roots(
     f_lo, f_hi = _finite(function(lo, everything), lo, everything), _finite(function(hi, everything), hi, everything)
     if np.any(np.sign(f_lo) * np.sign(f_hi) > 0):
         first = int(np.flatnonzero(np.sign(f_lo) * np.sign(f_hi) > 0)[0])
-        raise ConvergenceError(f"no sign change in [{lo[first]!r}, {hi[first]!r}] (point {first})")
+        raise ConvergenceError(f"no sign change in [{float(lo[first])!r}, {float(hi[first])!r}] (point {first})")
     root = np.where(f_lo == 0, lo, np.where(f_hi == 0, hi, np.nan))
     active = np.flatnonzero(np.isnan(root))
     side = np.zeros(lo.size)  # which end was kept last: Illinois halves its value when kept twice
@@ -57,5 +57,5 @@ def _finite(values, x, points):
     bad = ~np.isfinite(values)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
-        raise ConvergenceError(f"the function is not finite at x = {x[first]!r} (point {int(points[first])})")
+        raise ConvergenceError(f"the function is not finite at x = {float(x[first])!r} (point {int(points[first])})")
     return values

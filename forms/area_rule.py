@@ -152,7 +152,7 @@ def _newton(params, gamma, ln_eps, ln_P, settings):
         active = active[~done]
         if not active.size:
             return ln_eps, ln_P, last_step, iteration
-    raise ConvergenceError(f"binodal: Newton did not converge in {settings.max_iterations} iterations at gamma = {gamma[active[0]]!r}")
+    raise ConvergenceError(f"binodal: Newton did not converge in {settings.max_iterations} iterations at gamma = {float(gamma[active[0]])!r}")
 
 
 def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = AreaRuleSettings(),

@@ -159,7 +159,7 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
 
 def _fail(points, f, gamma, what):
     first = points[0]
-    raise ConvergenceError(f"homogeneous state: {what} at f = {f[first]!r}, gamma = {gamma[first]!r}")
+    raise ConvergenceError(f"homogeneous state: {what} at f = {float(f[first])!r}, gamma = {float(gamma[first])!r}")
 
 
 def balance_residuals(eps, T, E_v, k):
