@@ -78,18 +78,42 @@ def compile_form(form, form_compiler_options: dict | None = None, jit_options: d
     return fem.form(form, **{_FORM_COMPILER_OPTIONS: form_compiler_options or {}, _JIT_OPTIONS: jit_options or {}})
 
 
+def _equispaced_coordinates(mesh):
+    """The mesh, its coordinate element given the Lagrange variant FFCx would give it; call at creation.
+
+    FFCx 0.5 makes an unset variant of the coordinate element equispaced by mutating the shared
+    ufl.Mesh, but only while it compiles something (a JIT cache miss). Forms hashed before the
+    first miss of a process then hash differently from the same forms hashed after it (and UFL
+    objects that were already keyed by the mesh see its hash change), so every run of a command
+    recompiled some form (issue 7). Setting the variant here, before any form or function space
+    exists, leaves FFCx nothing to change. UFL 2024 coordinate elements (basix.ufl) carry their
+    variant and have no `variant()`; FFCx 0.9 leaves them alone.
+    """
+    import ufl
+
+    domain = mesh.ufl_domain()
+    element = domain.ufl_coordinate_element()
+    if hasattr(element, "variant") and element.variant() is None:
+        sub = element.sub_elements()[0]
+        domain._ufl_coordinate_element = ufl.VectorElement(
+            ufl.FiniteElement(sub.family(), sub.cell(), sub.degree(), sub.quadrature_scheme(), variant="equispaced"),
+            dim=element.num_sub_elements())
+    return mesh
+
+
 def interval_mesh(comm, cells: int, length: float):
     from dolfinx import mesh
 
-    return mesh.create_interval(comm, cells, [0.0, float(length)])
+    return _equispaced_coordinates(mesh.create_interval(comm, cells, [0.0, float(length)]))
 
 
 def rectangle_mesh(comm, lengths, cells, diagonal: str = "crossed"):
     """Triangles on [0, Lx] x [0, Ly]; `crossed` diagonals keep the mesh's reflection symmetries."""
     from dolfinx import mesh
 
-    return mesh.create_rectangle(comm, [[0.0, 0.0], [float(lengths[0]), float(lengths[1])]], [int(cells[0]), int(cells[1])],
-                                 cell_type=mesh.CellType.triangle, diagonal=getattr(mesh.DiagonalType, diagonal))
+    return _equispaced_coordinates(mesh.create_rectangle(
+        comm, [[0.0, 0.0], [float(lengths[0]), float(lengths[1])]], [int(cells[0]), int(cells[1])],
+        cell_type=mesh.CellType.triangle, diagonal=getattr(mesh.DiagonalType, diagonal)))
 
 
 def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
@@ -97,7 +121,7 @@ def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
     from dolfinx.io import gmshio
 
     mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)[:3]
-    return mesh, cell_tags, facet_tags
+    return _equispaced_coordinates(mesh), cell_tags, facet_tags
 
 
 def interpolation_points(V):

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 import ufl
-from dolfinx import fem, mesh
+from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -47,7 +47,7 @@ def homogeneous_problem(params: ModelParameters, f: float, gamma: float | None =
         raise InputError(f"unknown must be 'P' or 'f', got {unknown!r}")
     gamma = params.gamma if gamma is None else gamma
     start = homogeneous_state(params, f, gamma)  # the first guess only; the branch is the engine's
-    domain = mesh.create_unit_interval(comm, 1)
+    domain = _compat.interval_mesh(comm, 1, 1.0)
     V = _compat.function_space(domain, ("DG", 0))
     w, v = fem.Function(V), ufl.TestFunction(V)
     eps0 = (1.0 - f) / f

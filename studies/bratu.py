@@ -27,9 +27,9 @@ def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD
     Functionals: `u_mean` = int u dx and `u_l2sq` = int u^2 dx.
     """
     if dim == 1:
-        domain = mesh.create_unit_interval(comm, cells)
+        domain = _compat.interval_mesh(comm, cells, 1.0)
     else:
-        domain = mesh.create_unit_square(comm, cells, cells, mesh.CellType.triangle)
+        domain = _compat.rectangle_mesh(comm, (1.0, 1.0), (cells, cells), diagonal="right")
     V = _compat.function_space(domain, ("Lagrange", degree))
     u, v = fem.Function(V), ufl.TestFunction(V)
     lam_c = fem.Constant(domain, PETSc.ScalarType(lam))
