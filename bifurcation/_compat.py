@@ -1,14 +1,34 @@
 """Differences between dolfinx versions, detected by feature, never by version string.
 
-Written against dolfinx 0.5.2 (Debian 12); later spellings are used where they exist.
+Tested with dolfinx 0.5.2 (Debian 12) and 0.9.0 (Debian 13); docs/compat.md tables what
+differs and how each difference is bridged. Everything else in the project calls dolfinx
+through these functions where the two spell a feature differently.
 """
 from __future__ import annotations
 
+import inspect
+
 from dolfinx import fem
 
-__all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar"]
+__all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
+           "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
+           "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
 
-import dolfinx.fem.petsc as assemble  # assemble_vector, assemble_matrix, apply_lifting, set_bc
+# assemble_vector, assemble_matrix (on an existing Mat) and create_vector: the same in both.
+import dolfinx.fem.petsc as assemble
+
+
+def _keyword(function, new: str, old: str) -> str:
+    """The name under which `function` takes an argument that was renamed from `old` to `new`."""
+    return new if new in inspect.signature(function).parameters else old
+
+
+# dolfinx 0.6 renamed the scale of the lifting and of set_bc to alpha, and fem.form's
+# form_compiler_params/jit_params to form_compiler_options/jit_options.
+_ALPHA = _keyword(assemble.apply_lifting, "alpha", "scale")
+_SET_BC_ALPHA = _keyword(assemble.set_bc, "alpha", "scale")
+_FORM_COMPILER_OPTIONS = _keyword(fem.form, "form_compiler_options", "form_compiler_params")
+_JIT_OPTIONS = _keyword(fem.form, "jit_options", "jit_params")
 
 
 def petsc_vector(function: fem.Function):
@@ -39,27 +59,61 @@ def assemble_scalar(form) -> float:
     return fem.assemble_scalar(form)
 
 
+def apply_lifting(b, forms, bcs, x0=(), alpha: float = 1.0) -> None:
+    """b -= alpha A_j (g_j - x0_j) on the Dirichlet dofs of the bilinear forms `forms`."""
+    assemble.apply_lifting(b, forms, bcs=bcs, x0=list(x0), **{_ALPHA: alpha})
+
+
+def set_bc(b, bcs, x0=None, alpha: float = 1.0) -> None:
+    """b = alpha (g - x0) on the Dirichlet dofs (owned entries only)."""
+    assemble.set_bc(b, bcs, x0, **{_SET_BC_ALPHA: alpha})
+
+
 # -- spatial problems: meshes, expressions, field output ------------------------------------
 # The functions below are what the spatial half of the engine and the granular forms use; each
 # bridges one feature whose spelling differs between dolfinx releases.
 
 def compile_form(form, form_compiler_options: dict | None = None, jit_options: dict | None = None):
     """fem.form with the compiler and JIT options under the names this dolfinx uses."""
-    return fem.form(form, form_compiler_params=form_compiler_options or {}, jit_params=jit_options or {})
+    return fem.form(form, **{_FORM_COMPILER_OPTIONS: form_compiler_options or {}, _JIT_OPTIONS: jit_options or {}})
+
+
+def _equispaced_coordinates(mesh):
+    """The mesh, its coordinate element given the Lagrange variant FFCx would give it; call at creation.
+
+    FFCx 0.5 makes an unset variant of the coordinate element equispaced by mutating the shared
+    ufl.Mesh, but only while it compiles something (a JIT cache miss). Forms hashed before the
+    first miss of a process then hash differently from the same forms hashed after it (and UFL
+    objects that were already keyed by the mesh see its hash change), so every run of a command
+    recompiled some form (issue 7). Setting the variant here, before any form or function space
+    exists, leaves FFCx nothing to change. UFL 2024 coordinate elements (basix.ufl) carry their
+    variant and have no `variant()`; FFCx 0.9 leaves them alone.
+    """
+    import ufl
+
+    domain = mesh.ufl_domain()
+    element = domain.ufl_coordinate_element()
+    if hasattr(element, "variant") and element.variant() is None:
+        sub = element.sub_elements()[0]
+        domain._ufl_coordinate_element = ufl.VectorElement(
+            ufl.FiniteElement(sub.family(), sub.cell(), sub.degree(), sub.quadrature_scheme(), variant="equispaced"),
+            dim=element.num_sub_elements())
+    return mesh
 
 
 def interval_mesh(comm, cells: int, length: float):
     from dolfinx import mesh
 
-    return mesh.create_interval(comm, cells, [0.0, float(length)])
+    return _equispaced_coordinates(mesh.create_interval(comm, cells, [0.0, float(length)]))
 
 
 def rectangle_mesh(comm, lengths, cells, diagonal: str = "crossed"):
     """Triangles on [0, Lx] x [0, Ly]; `crossed` diagonals keep the mesh's reflection symmetries."""
     from dolfinx import mesh
 
-    return mesh.create_rectangle(comm, [[0.0, 0.0], [float(lengths[0]), float(lengths[1])]], [int(cells[0]), int(cells[1])],
-                                 cell_type=mesh.CellType.triangle, diagonal=getattr(mesh.DiagonalType, diagonal))
+    return _equispaced_coordinates(mesh.create_rectangle(
+        comm, [[0.0, 0.0], [float(lengths[0]), float(lengths[1])]], [int(cells[0]), int(cells[1])],
+        cell_type=mesh.CellType.triangle, diagonal=getattr(mesh.DiagonalType, diagonal)))
 
 
 def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
@@ -67,7 +121,7 @@ def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
     from dolfinx.io import gmshio
 
     mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)[:3]
-    return mesh, cell_tags, facet_tags
+    return _equispaced_coordinates(mesh), cell_tags, facet_tags
 
 
 def interpolation_points(V):
@@ -87,9 +141,30 @@ def xdmf_file(comm, path, mode: str = "w"):
 
 
 def geometry_degree(mesh) -> int:
-    """Polynomial degree of the mesh's coordinate element (1 for straight cells)."""
-    element = mesh.ufl_domain().ufl_coordinate_element()
-    return int(element.degree())
+    """Polynomial degree of the mesh's coordinate element (1 for straight cells).
+
+    The coordinate map's `degree` is the same in both; the UFL route is not (`degree()` is a
+    method of UFL 2022 elements, a property of the basix.ufl elements of UFL 2024).
+    """
+    return int(mesh.geometry.cmap.degree)
+
+
+def output_function(u):
+    """u, or its interpolant into the Lagrange space of the mesh's degree, whichever XDMF accepts.
+
+    dolfinx 0.5's XDMFFile.write_function writes any Function's values at the mesh's nodes; 0.9
+    refuses a Function whose dof layout is not the mesh's (unless it is cell-wise constant).
+    Interpolating here on both keeps the files the same. Scalar Lagrange or DG fields.
+    """
+    V = u.function_space
+    mesh = V.mesh
+    layout, nodes = V.dofmap.dof_layout, mesh.geometry.cmap.create_dof_layout()
+    same_layout = all(layout.num_entity_dofs(d) == nodes.num_entity_dofs(d) for d in range(mesh.topology.dim + 1))
+    if layout.num_dofs == 1 or same_layout:
+        return u
+    out = fem.Function(function_space(mesh, ("Lagrange", geometry_degree(mesh))), name=u.name)
+    out.interpolate(u)
+    return out
 
 
 def owned_size(V) -> int:

@@ -35,8 +35,7 @@ def diff_constant(form: ufl.Form, constant: fem.Constant) -> ufl.Form:
 def _compiled(form: ufl.Form | None, options: dict):
     if form is None or form.empty():
         return None
-    return fem.form(form, form_compiler_params=options.get("form_compiler_params", {}),
-                    jit_params=options.get("jit_params", {}))
+    return _compat.compile_form(form, options.get("form_compiler_options"), options.get("jit_options"))
 
 
 @dataclass
@@ -55,6 +54,7 @@ class BifurcationProblem:
     inner_product  optional rank-2 form: the field's inner product for eigenvectors (and arclength)
     observables  optional callable returning {name: float} (global, the same on every rank) at the
                  loaded state: quantities that are not integrals, such as a field's minimum
+    compile_options  optional {"form_compiler_options": {...}, "jit_options": {...}} for every form
     """
 
     residual: ufl.Form
