@@ -68,6 +68,14 @@ class BranchPoint:
                 "eigenvalues_re": [float(v.real) for v in self.eigenvalues], "iterations": self.iterations,
                 **self.record}
 
+    @classmethod
+    def from_record(cls, record: dict) -> "BranchPoint":
+        """The branch point of `as_record()` (without its modes and states): how checkpoints restore it."""
+        where = {key: record[key] for key in ("parameters", "scalars", "functionals", "observables", "parameter_error")}
+        return cls(record["kind"], record["after_point"], record["continued"], record["value"], where,
+                   record["multiplicity"], np.array(record["eigenvalues_re"]), record["quadratic_coefficient"],
+                   record["n_unstable_before"], record["n_unstable_after"], record["iterations"])
+
     def destroy(self) -> None:
         for mode in self.modes:
             mode.destroy()

@@ -170,7 +170,8 @@ def _unit(system: LinearSystem, which: str, sign: float = 1.0) -> State:
 def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[float, float],
                  settings: ContinuationSettings = ContinuationSettings(), events: Sequence[TestFunction] = (),
                  stream: Path | str | None = None, keep_event_states: bool = False, stability=None,
-                 start: State | None = None, start_tangent: State | None = None, on_point=None) -> Branch:
+                 start: State | None = None, start_tangent: State | None = None, on_point=None,
+                 checkpoint=None) -> Branch:
     """Continue the solution in `problem` (its current u and scalars are the first guess) in `parameter`.
 
     The run starts at the parameter's current value, which must lie in bounds = (p_min, p_max),
@@ -184,6 +185,8 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
                    hyperplane through it orthogonal to start_tangent, and continue along that
                    tangent: how a branch is entered away from a fixed parameter value (switching)
     on_point       called as on_point(system, point, state) at every accepted point (field output)
+    checkpoint     a `checkpoint.Checkpoint`: every accepted point is saved there; if it holds one
+                   already, the run resumes from it (and the stream is rewritten from it first)
     """
     lo, hi = float(min(bounds)), float(max(bounds))
     p0 = problem.get_parameter(parameter) if start is None else start.p
@@ -191,7 +194,7 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
         raise InputError(f"start value {parameter} = {p0:g} outside the continuation range [{lo:g}, {hi:g}]")
     system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight)
     return drive(system, Branch(parameter), (lo, hi), settings, list(events), JsonLines(stream), keep_event_states,
-                 stability=stability, start=start, start_tangent=start_tangent, on_point=on_point)
+                 stability=stability, start=start, start_tangent=start_tangent, on_point=on_point, checkpoint=checkpoint)
 
 
 def drive(system, branch: Branch, bounds, settings, tests, writer: JsonLines, keep_event_states: bool,
@@ -216,27 +219,20 @@ def drive(system, branch: Branch, bounds, settings, tests, writer: JsonLines, ke
 
 
 def run(system, branch, bounds, settings, tests, writer, keep_event_states, stability=None, start=None,
-        start_tangent=None, on_point=None) -> None:
-    """The continuation loop on any system with the `newton.LinearSystem` interface, from its loaded state."""
+        start_tangent=None, on_point=None, checkpoint=None) -> None:
+    """The continuation loop on any system with the `newton.LinearSystem` interface, from its loaded state
+    (or, with a `checkpoint.Checkpoint` that exists, from the last point it saved)."""
     lo, hi = bounds
     name = system.parameter
     e_p = _unit(system, "p")
-    clock = time.perf_counter()
-    if start is None:
-        first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
-        orientation = _unit(system, "p", settings.direction)
+    if checkpoint is not None and checkpoint.exists():
+        x, t, h, values, scale, spectrum = _resume(system, branch, writer, checkpoint, stability)
     else:
-        first = correct(system, start, start_tangent, system.dot(start_tangent, start), **settings.newton)
-        orientation = start_tangent
-    if not first.converged:
-        raise ConvergenceError(f"first point at {name} = {first.state.p:.12g}: {first.reason}")
-    x, t = first.state, tangent(system, orientation)
-    values = [test.evaluate(system, x, t) for test in tests]
-    scale = [abs(value) for value in values]  # largest |test value| so far
-    spectrum = _stability(system, stability, x)
-    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock, spectrum, on_point)
-    h = settings.step
-    while len(branch.points) <= settings.max_steps:
+        x, t, h, values, scale, spectrum = _first_point(system, branch, writer, settings, tests, stability, start,
+                                                         start_tangent, on_point, e_p)
+        if checkpoint is not None:
+            checkpoint.save(x, t, h, values, scale, branch)
+    while len(branch.points) <= settings.max_steps and not branch.stop_reason:
         clock = time.perf_counter()
         guess = x.copy().axpy(h, t)
         result = correct(system, guess, t, system.dot(t, guess), **settings.newton)
@@ -295,16 +291,56 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
         if leaving:
             branch.stop_reason = "parameter bound"
-            break
-        if iterations <= settings.easy_iterations:
+        elif iterations <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
         elif iterations >= settings.hard_iterations:
             h = max(h * settings.shrink, settings.min_step)
-    else:
+        if checkpoint is not None:
+            checkpoint.save(x, t, h, values, scale, branch)
+    if not branch.stop_reason:
         branch.stop_reason = "max_steps"
     branch.last, branch.last_tangent = x, t
 
 
+def _resume(system, branch, writer, checkpoint, stability):
+    """The loop's state at the checkpoint's last point; the branch and the stream as they were then."""
+    from bifurcation.branch_points import BranchPoint
+
+    x, t, h, values, scale, record = checkpoint.load(system)
+    branch.points = [Point(**point) for point in record["points"]]
+    branch.events = [Event(**event) for event in record["events"]]
+    branch.branch_points = [BranchPoint.from_record(point) for point in record["branch_points"]]
+    branch.stop_reason = "" if record["stop_reason"] == "max_steps" else record["stop_reason"]  # may go on now
+    for point in branch.points:  # the stream restarts with exactly what the checkpoint holds
+        writer.write({"type": "point", "continued": system.parameter, **asdict(point)})
+    for event in record["events"]:
+        writer.write({"type": "event", **event})
+    for point in record["branch_points"]:
+        writer.write({"type": "branch_point", **point})
+    system.load(x)
+    system.residual()
+    system.jacobian()  # factorised at x, as the loop expects after an accepted point
+    log.info("resumed from %s at %s = %.12g (%d points)", checkpoint.folder, system.parameter, x.p, len(branch.points))
+    return x, t, h, values, scale, _stability(system, stability, x)
+
+
+def _first_point(system, branch, writer, settings, tests, stability, start, start_tangent, on_point, e_p):
+    name = system.parameter
+    clock = time.perf_counter()
+    if start is None:
+        first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
+        orientation = _unit(system, "p", settings.direction)
+    else:
+        first = correct(system, start, start_tangent, system.dot(start_tangent, start), **settings.newton)
+        orientation = start_tangent
+    if not first.converged:
+        raise ConvergenceError(f"first point at {name} = {first.state.p:.12g}: {first.reason}")
+    x, t = first.state, tangent(system, orientation)
+    values = [test.evaluate(system, x, t) for test in tests]
+    scale = [abs(value) for value in values]  # largest |test value| so far
+    spectrum = _stability(system, stability, x)
+    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock, spectrum, on_point)
+    return x, t, settings.step, values, scale, spectrum
 def _crossings_to_separate(solver, before, after) -> bool:
     """More than one eigenvalue crossed zero, and they are not one multiple eigenvalue."""
     jump = abs(after.n_unstable - before.n_unstable)

@@ -5,6 +5,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
 from forms.commands import add_model_options, model_from_args
@@ -29,6 +30,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help="initial arclength step, 1e-7 <= H <= 0.5 (default 0.02)")
     parser.add_argument("--max-steps", type=count(1), default=500, metavar="N",
                         help="at most N continuation steps after the first point (default 500)")
+    add_resume_argument(parser)
     add_model_options(parser)
 
 
@@ -61,9 +63,12 @@ def _run(args: argparse.Namespace) -> Report:
         raise InputError(error.for_option(f"--{error.name}")) from None
     settings = ContinuationSettings(step=args.step, max_step=max(args.step, 0.2), max_steps=args.max_steps,
                                     direction=1 if stop > start else -1)
-    stream = None if args.out is None else Path(args.out) / STREAM
+    out, checkpoint = for_command(args.out, args.resume, command_signature(args))
+    args.out = out
+    stream = None if out is None else out / STREAM
     log.info("homogeneous branch in %s from %g to %g%s", name, start, stop, f" (streaming to {stream})" if stream else "")
-    branch = continuation(problem, name, (start, stop), settings, events=[spinodal_test(name)], stream=stream)
+    branch = continuation(problem, name, (start, stop), settings, events=[spinodal_test(name)], stream=stream,
+                          checkpoint=checkpoint)
     points = [{"f": point.parameters["f"], "gamma": point.parameters["gamma"], "p": point.functionals["p"],
                "T_h": point.functionals["T_h"], "E_v": point.functionals["E_v"],
                "newton_iterations": point.newton_iterations, "step": point.step} for point in branch.points]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
 from forms.commands import add_model_options, model_from_args
@@ -41,6 +42,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--max-steps", type=count(1), default=1000, metavar="N", help="at most N steps (default 1000)")
     group.add_argument("--nev", type=count(1), default=6, metavar="K",
                        help="eigenvalues computed nearest zero at every point (default 6)")
+    add_resume_argument(parser)
     add_model_options(parser)
 
 
@@ -83,7 +85,8 @@ def _run(args: argparse.Namespace) -> Report:
     log.info("%s, %d cells, P%d: %d unknowns on %d rank(s); homogeneous branch from f = %g to %g",
              _describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, args.f_start, args.f_stop)
     solver = StabilitySolver(problem, StabilitySettings(nev=args.nev))
-    out = None if args.out is None else Path(args.out)
+    out, checkpoint = for_command(args.out, args.resume, command_signature(args))
+    args.out = out
     series = None
     if out is not None:
         from bifurcation.fields import FieldSeries
@@ -101,7 +104,8 @@ def _run(args: argparse.Namespace) -> Report:
                                     direction=1 if args.f_stop > args.f_start else -1)
     setup = time.perf_counter() - started
     branch = continuation(problem, "f", (args.f_start, args.f_stop), settings, stability=solver,
-                          stream=None if out is None else out / STREAM, on_point=on_point, keep_event_states=False)
+                          stream=None if out is None else out / STREAM, on_point=on_point, keep_event_states=False,
+                          checkpoint=checkpoint)
     points = branch.points
     homogeneous = {"f": [p.parameters["f"] for p in points], "p": [p.functionals["p"] for p in points],
                    "n_unstable": [p.stability["n_unstable"] for p in points],

@@ -1,0 +1,161 @@
+"""Checkpoints of a continuation run: every accepted point, written so that a killed run resumes.
+
+At each accepted point every rank writes its part of the state and tangent (its owned field
+dofs) to `rank<r>-<slot>.npy`, atomically (a temporary file, then a rename); after a barrier,
+rank 0 writes `checkpoint.json` (atomically too), which names the slot and holds everything
+else a restart needs: the scalar unknowns, the parameter, the tangent's scalar parts, the next
+step, the test-function values and the branch found so far. The two slots alternate, so a kill
+while the new slot is written leaves the manifest pointing at the previous, complete one: the
+last checkpoint is always whole, and nothing written before the kill is lost.
+
+Field dofs are stored in each rank's own numbering, which depends on the partition: a run
+resumes on the number of ranks that wrote it (anything else is refused with a clear error).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from bifurcation import io
+from bifurcation.errors import InputError
+
+__all__ = ["Checkpoint", "add_resume_argument", "command_signature", "for_command"]
+
+MANIFEST = "checkpoint.json"
+
+
+class Checkpoint:
+    """A checkpoint folder; `signature` (plain data) must match on resume: what defines the run."""
+
+    def __init__(self, folder: Path | str, comm, signature: dict):
+        self.folder = Path(folder)
+        self.comm = comm
+        self.signature = json.loads(io.dumps(signature))
+        self.step = 0
+
+    @property
+    def manifest(self) -> Path:
+        return self.folder / MANIFEST
+
+    def exists(self) -> bool:
+        """Whether there is a checkpoint to resume (rank 0 decides for all)."""
+        return bool(self.comm.bcast(self.manifest.exists() if self.comm.rank == 0 else None, root=0))
+
+    def save(self, x, t, h: float, values, scale, branch) -> None:
+        self.step += 1
+        slot = self.step % 2
+        owned = x.u.getLocalSize()
+        fields = np.stack([x.u.getArray(readonly=True)[:owned], t.u.getArray(readonly=True)[:owned]])
+        if self.comm.rank == 0:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        self.comm.barrier()
+        io.write_atomic(self.folder / f"rank{self.comm.rank}-{slot}.npy", lambda path: _save_npy(path, fields))
+        self.comm.barrier()
+        if self.comm.rank == 0:
+            data = {"step": self.step, "slot": slot, "ranks": self.comm.size, "signature": self.signature,
+                    "x": {"s": x.s, "p": x.p}, "t": {"s": t.s, "p": t.p}, "h": h,
+                    "values": list(values), "scale": list(scale), "branch": _branch_record(branch)}
+            io.write_json(self.manifest, data)
+        self.comm.barrier()
+
+    def load(self, system):
+        """(x, t, h, values, scale, branch record) from the folder; the states in `system`'s layout."""
+        from bifurcation.newton import State
+
+        data = json.loads(self.manifest.read_text()) if self.comm.rank == 0 else None
+        data = self.comm.bcast(data, root=0)
+        if data["ranks"] != self.comm.size:
+            raise InputError(f"--resume {self.folder}: the checkpoint was written by {data['ranks']} MPI rank(s); "
+                             f"resume it on {data['ranks']}, not {self.comm.size} (field dofs are stored per rank)")
+        if data["signature"] != self.signature:
+            changed = sorted(key for key in set(data["signature"]) | set(self.signature)
+                             if data["signature"].get(key) != self.signature.get(key))
+            raise InputError(f"--resume {self.folder}: the checkpoint belongs to another run (differs in "
+                             f"{', '.join(changed)}); resume with the options it was written with")
+        fields = np.load(self.folder / f"rank{self.comm.rank}-{data['slot']}.npy")
+        states = []
+        for row, part in zip(fields, ("x", "t")):
+            u = system.zero_state().u
+            if row.size != u.getLocalSize():
+                raise InputError(f"--resume {self.folder}: the checkpoint's mesh differs from this run's")
+            u.getArray()[:] = row
+            u.ghostUpdate(addv=_insert(), mode=_forward())
+            states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
+        self.step = data["step"]
+        return states[0], states[1], data["h"], data["values"], data["scale"], data["branch"]
+
+
+def _insert():
+    from petsc4py import PETSc
+
+    return PETSc.InsertMode.INSERT
+
+
+def _forward():
+    from petsc4py import PETSc
+
+    return PETSc.ScatterMode.FORWARD
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    with open(path, "wb") as handle:
+        np.save(handle, array)
+
+
+def _branch_record(branch) -> dict:
+    return {"points": [asdict(point) for point in branch.points],
+            "events": [{"kind": e.kind, "test": e.test, "index": e.index, "parameter": e.parameter, "value": e.value,
+                        "record": e.record, "iterations": e.iterations} for e in branch.events],
+            "branch_points": [bp.as_record() for bp in branch.branch_points], "stop_reason": branch.stop_reason}
+
+
+def add_resume_argument(parser) -> None:
+    parser.add_argument("--resume", type=Path, metavar="DIR",
+                        help="continue the run that was writing to DIR (killed or stopped) from its last point")
+
+
+def command_signature(args) -> dict:
+    """What defines a command's run: its options, less those that only say where and how to print, and
+    --max-steps (a run stopped by it resumes with a larger one)."""
+    skip = {"out", "json", "quiet", "resume", "run", "max_steps"}
+    return {key: value for key, value in sorted(vars(args).items()) if key not in skip}
+
+
+def for_command(out: Path | None, resume: Path | None, signature: dict) -> tuple[Path | None, "Checkpoint | None"]:
+    """The output folder and checkpoint of a continuation command with --out / --resume.
+
+    --resume DIR continues the run whose checkpoint is in DIR/checkpoint and writes to DIR; --out
+    DIR alone starts afresh (an old checkpoint there is removed, so that it is never resumed by
+    accident); neither: no checkpoint."""
+    from bifurcation import io as _io
+
+    comm = _io.world() or _SerialComm()
+    if resume is not None:
+        if out is not None and Path(out).resolve() != Path(resume).resolve():
+            raise InputError(f"--resume {resume} writes to its own folder; drop --out {out} or make it the same")
+        checkpoint = Checkpoint(Path(resume) / "checkpoint", comm, signature)
+        if not checkpoint.exists():
+            raise InputError(f"--resume {resume}: no checkpoint there ({checkpoint.manifest} is missing)")
+        return Path(resume), checkpoint
+    if out is None:
+        return None, None
+    checkpoint = Checkpoint(Path(out) / "checkpoint", comm, signature)
+    if comm.rank == 0 and checkpoint.manifest.exists():
+        checkpoint.manifest.unlink()
+    comm.barrier()
+    return Path(out), checkpoint
+
+
+class _SerialComm:
+    """The few collectives a checkpoint uses, for runs without mpi4py."""
+
+    rank, size = 0, 1
+
+    def barrier(self):
+        pass
+
+    def bcast(self, value, root=0):
+        return value
