@@ -66,9 +66,9 @@ class BorderedMatrix:
         self.D.assemble()
         nest = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm)
         if self.mat is None:
-            self.mat = nest.convert("aij")
-        else:
-            nest.convert("aij", out=self.mat)
+            # petsc4py converts in place without `out`: M would be the nest, destroyed below
+            self.mat = PETSc.Mat()
+        nest.convert("aij", out=self.mat)
         nest.destroy()
         return self.mat
 
