@@ -11,7 +11,9 @@ border rows and columns are ordered last by its fill-reducing ordering, so they 
 Layout: field rows and columns keep their global numbers 0..n-1; the k border unknowns are
 n..n+k-1, owned by the last rank. A vector of M is [this rank's owned field dofs | the k border
 values on the last rank]. M is a MatNest of the four blocks converted to AIJ; the conversion
-reuses M's storage on every update, so the pattern is allocated once.
+reuses M's storage on every update, so the pattern is allocated once. The border rows are set
+as the columns of C (n x k, like B) and transposed: inserting k dense rows of length n entry by
+entry costs more than assembling J (measured, 1e5 dofs).
 """
 from __future__ import annotations
 
@@ -35,15 +37,14 @@ class BorderedMatrix:
         self.k_local = k if last else 0
         self.border_owner = self.comm.size - 1
         n_local, k_local = self.n_local, self.k_local
-        self.B = PETSc.Mat().createAIJ(((n_local, self.n), (k_local, k)), nnz=(k_local, k - k_local), comm=self.comm)
-        self.C = PETSc.Mat().createAIJ(((k_local, k), (n_local, self.n)), comm=self.comm)
-        self.C.setPreallocationNNZ(([n_local] * k_local, [self.n - n_local] * k_local))
-        # border rows are set by every rank for the columns it owns, so entries arrive from other ranks
-        self.C.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        self.B, self.C_columns = (PETSc.Mat().createAIJ(((n_local, self.n), (k_local, k)), nnz=(k_local, k - k_local),
+                                                        comm=self.comm) for _ in range(2))
         self.D = PETSc.Mat().createAIJ(((k_local, k), (k_local, k)), nnz=(k_local, 0), comm=self.comm)
-        for block in (self.B, self.C, self.D):
+        for block in (self.B, self.C_columns, self.D):
             block.setUp()
+        self.C = PETSc.Mat()
         self.mat: PETSc.Mat | None = None
+        self._nest, self._J = None, None
         self._owned = np.arange(self.start, self.start + n_local, dtype=PETSc.IntType)
 
     def update(self, J: PETSc.Mat, cols: Sequence[PETSc.Vec] = (), rows: Sequence[PETSc.Vec] = (),
@@ -55,21 +56,24 @@ class BorderedMatrix:
             values[:, j] = col.getArray(readonly=True)[: self.n_local]
         self.B.setValues(owned, np.arange(k, dtype=PETSc.IntType), values)
         self.B.assemble()
-        values = np.zeros((k, self.n_local))
+        values = np.zeros((self.n_local, k))
         for i, row in enumerate(rows):
-            values[i] = row.getArray(readonly=True)[: self.n_local]
-        self.C.setValues(np.arange(k, dtype=PETSc.IntType), owned, values)
-        self.C.assemble()
+            values[:, i] = row.getArray(readonly=True)[: self.n_local]
+        self.C_columns.setValues(owned, np.arange(k, dtype=PETSc.IntType), values)
+        self.C_columns.assemble()
+        self.C_columns.transpose(out=self.C)
         if self.k_local:
             block = np.zeros((k, k)) if D is None else np.asarray(D, dtype=float).reshape(k, k)
             self.D.setValues(np.arange(k, dtype=PETSc.IntType), np.arange(k, dtype=PETSc.IntType), block)
         self.D.assemble()
-        nest = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm)
+        if self._J is not J:  # the nest holds references to the blocks, their values are read at conversion
+            if self._nest is not None:
+                self._nest.destroy()
+            self._nest, self._J = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm), J
         if self.mat is None:
-            # petsc4py converts in place without `out`: M would be the nest, destroyed below
+            # petsc4py converts in place without `out`: M would be the nest itself
             self.mat = PETSc.Mat()
-        nest.convert("aij", out=self.mat)
-        nest.destroy()
+        self._nest.convert("aij", out=self.mat)
         return self.mat
 
     def vector(self) -> PETSc.Vec:
@@ -100,6 +104,6 @@ class BorderedMatrix:
         return np.asarray(self.comm.tompi4py().bcast(border, root=self.border_owner), dtype=float)
 
     def destroy(self) -> None:
-        for block in (self.B, self.C, self.D, self.mat):
+        for block in (self._nest, self.B, self.C_columns, self.C, self.D, self.mat):
             if block is not None:
                 block.destroy()
