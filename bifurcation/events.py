@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 def functional_value(system: LinearSystem, name: str) -> float:
     """The functional `name` at the loaded state (global)."""
     value = system.problem.functional_forms(name)[0]
-    return system._scalar(value)
+    return system.scalar(value)
 
 
 def functional_derivative(system: LinearSystem, name: str, direction: State, parameter: str | None = None) -> float:
@@ -46,11 +46,11 @@ def functional_derivative(system: LinearSystem, name: str, direction: State, par
     total = 0.0
     if g_u is not None:
         vec = system.b.duplicate()
-        system._vector(vec, g_u, False)
+        system.vector(vec, g_u, False)
         total += vec.dot(direction.u)
         vec.destroy()
-    total += sum(system._scalar(form) * ds for form, ds in zip(g_s, direction.s))
-    total += system._scalar(g_p[parameter or system.parameter]) * direction.p
+    total += sum(system.scalar(form) * ds for form, ds in zip(g_s, direction.s))
+    total += system.scalar(g_p[parameter or system.parameter]) * direction.p
     return total
 
 

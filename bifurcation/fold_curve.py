@@ -9,15 +9,17 @@ for bifurcations of dynamical equilibria", SIAM 2000, Ch. 4): with A = d(F, G)/d
 
 sigma vanishes exactly where A is singular, and its derivatives are sigma_z = -w^T (A_z v),
 here the derivatives of the rank-0 form Q = <w, A(u, s; lambda, mu) v> with v and w frozen:
-second derivatives of the residual come from UFL, never finite differences. Every linear
-solve is block elimination on the one factorisation of J (and its transpose) per iterate.
+second derivatives of the residual come from UFL, never finite differences. On a fold curve A,
+and often J, is singular while both bordered systems are not: each is assembled whole and
+factorised by a pivoting LU (`newton.BorderedSolver`), the null-vector system once per iterate
+for v and, transposed, for w, the Newton system once per iterate and row.
 b and c are updated to the last w and v at every accepted point.
 
 A cusp, where the fold curve ends (two fold curves meet and the fold disappears), is where the
 quadratic coefficient w^T A_uu[v, v] of the fold vanishes: the test function `Cusp()` is
 -dsigma/d(u, s) . v, located on the curve like any event.
 
-The `FoldSystem` speaks the interface of `newton.LinearSystem` with State = (u, (s, lambda), mu),
+The `FoldSystem` is a `newton.BorderedSystem` with State = (u, (s, lambda), mu),
 so the continuation loop, step control, events and streaming of `continuation` are reused.
 """
 from __future__ import annotations
@@ -32,7 +34,7 @@ from bifurcation import _compat
 from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, run
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
-from bifurcation.newton import LinearSystem, State, block_solve
+from bifurcation.newton import BorderedSolver, LinearSystem, State, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant
 
 __all__ = ["FoldSystem", "Cusp", "fold_curve"]
@@ -43,14 +45,14 @@ def _scaled(form: ufl.Form, factor) -> ufl.Form:
 
 
 class FoldSystem:
-    """F = 0, G = 0, sigma = 0 in (u, s, lambda) with mu continued; the LinearSystem interface."""
+    """F = 0, G = 0, sigma = 0 in (u, s, lambda) with mu continued; a `newton.BorderedSystem`."""
 
     def __init__(self, problem: BifurcationProblem, free: str, parameter: str, prefix: str = "bif_fold_",
                  field_weight: float = 1.0):
         if free == parameter:
             raise InputError("a fold curve needs two different parameters")
         self.problem, self.free, self.parameter = problem, free, parameter
-        self.base = LinearSystem(problem, free, prefix, field_weight, refine=0)
+        self.base = LinearSystem(problem, free, prefix, field_weight)
         self.m0 = problem.n_scalars
         self.m = self.m0 + 1  # scalars seen by the engine: problem's s, then lambda
         self.b = self.base.b
@@ -69,6 +71,12 @@ class FoldSystem:
         self.sigma = 0.0
         self.G = np.zeros(self.m)
         self._vec = _compat.petsc_vector
+        tdim = V.mesh.topology.dim
+        # [A b; c^T 0] (k = m0 + 1) and the Newton system in (u, s, lambda, mu) (k = m0 + 2)
+        self.null_solver = BorderedSolver(self.base.A, self.m0 + 1, prefix, tdim, self.counts, self.seconds)
+        self.newton_solver = BorderedSolver(self.base.A, self.m0 + 2, prefix, tdim, self.counts, self.seconds)
+        self._row_u = self.b.duplicate()
+        self._row: State | None = None
 
     # -- the forms of Q = <w, A v> and its derivatives --------------------------------------
     def _compile_sigma(self):
@@ -114,11 +122,11 @@ class FoldSystem:
     def norm(self, a: State) -> float:
         return self.base.norm(a)
 
-    def _scalar(self, form) -> float:
-        return self.base._scalar(form)
+    def scalar(self, form) -> float:
+        return self.base.scalar(form)
 
-    def _vector(self, vec, form, bc_rows_zero):
-        self.base._vector(vec, form, bc_rows_zero)
+    def vector(self, vec, form, bc_rows_zero):
+        self.base.vector(vec, form, bc_rows_zero)
 
     def set_borders(self, v: tuple, w: tuple) -> None:
         """Bordering vectors b (~ left null vector w) and c (~ right null vector v), each (Vec, array)."""
@@ -130,59 +138,27 @@ class FoldSystem:
         self.border_c, self.border_b = unit(v), unit(w)
 
     # -- assembly -----------------------------------------------------------------------------
-    def _bsolve(self, transpose: bool, cols, rows, D, f, g, Z=None):
-        """[J B; C^T D] [x; y] = [f; g] (J^T with transpose): block elimination, or dense for tiny systems.
-
-        On a fold curve J itself is singular to round-off; block elimination copes when the
-        field has many dofs (the computed pivots are not zero), a one-dof field needs the dense solve.
-        """
-        if not self.base.dense:
-            return block_solve(self._JT if transpose else self._J, cols, rows, D, f, g, Z=Z)
-        J = self.base._J.T if transpose else self.base._J
-        n, k = J.shape[0], len(cols)
-        M = np.zeros((n + k, n + k))
-        M[:n, :n] = J
-        for j, col in enumerate(cols):
-            M[:n, n + j] = col.getArray(readonly=True)[:n]
-        for i, row in enumerate(rows):
-            M[n + i, :n] = row.getArray(readonly=True)[:n]
-        M[n:, n:] = D
-        y = np.linalg.solve(M, np.concatenate([f.getArray(readonly=True)[:n], g]))
-        x = f.duplicate()
-        x.getArray()[:n] = y[:n]
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        self.base.counts["solve"] += 1
-        return x, y[n:]
-
-    def _J(self, rhs, out):
-        return self.base._solve(rhs, out)
-
-    def _JT(self, rhs, out):
-        self.base.ksp.solveTranspose(rhs, out)
-        self.base.counts["solve"] += 1
-        return out
-
     def residual(self) -> None:
-        """F, G at the loaded state, J factorised there, and sigma from the bordered null-vector system."""
+        """F, G at the loaded state, J there, and sigma from the bordered null-vector system."""
         base = self.base
         base.residual()
         base.jacobian()
         m0 = self.m0
         (bu, bs), (cu, cs) = self.border_b, self.border_c
-        Zs = None if base.dense else base._columns()[:m0]
-        # [A b; c^T 0][v; sigma] = [0; 1] with A = [[J, F_s], [G_u^T, G_s]]
+        # [A b; c^T 0][v; sigma] = [0; 1] with A = [[J, F_s], [G_u^T, G_s]]; w from the transpose
         D = np.zeros((m0 + 1, m0 + 1))
         D[:m0, :m0] = base.D[:, :m0]
         D[:m0, m0] = bs
         D[m0, :m0] = cs
+        self.null_solver.factor([*base.cols[:m0], bu], [*base.G_u, cu], D)
         zero = self.b.duplicate()
         zero.set(0.0)
-        Z = None if base.dense else [*Zs, self._J(bu, bu.duplicate())]
-        v, y = self._bsolve(False, [*base.cols[:m0], bu], [*base.G_u, cu], D, zero, np.append(np.zeros(m0), 1.0), Z=Z)
+        unit = np.append(np.zeros(m0), 1.0)
+        v, y = self.null_solver.solve(zero, unit)
         self.v = (v, y[:m0])
         self.sigma = y[m0]
-        # [A^T c; b^T 0][w; sigma'] = [0; 1]: transposed blocks, J^T solves
-        w, yw = self._bsolve(True, [*base.G_u, cu], [*base.cols[:m0], bu], D.T, zero, np.append(np.zeros(m0), 1.0))
+        w, yw = self.null_solver.solve(zero, unit, transpose=True)
+        zero.destroy()
         self.w = (w, yw[:m0])
         self.G = np.append(base.G, self.sigma)
 
@@ -199,13 +175,14 @@ class FoldSystem:
             c.value = value
         for c, value in zip(self.w_s, w_s):
             c.value = value
-        self._vector(self.sigma_u, self.Q_u, True)
+        self.vector(self.sigma_u, self.Q_u, True)
         self.sigma_u.scale(-1.0)
-        self.sigma_s = np.array([-self._scalar(form) for form in self.Q_s])
-        self.sigma_free = -self._scalar(self.Q_free)
-        self.sigma_mu = -self._scalar(self.Q_mu)
-        self._vector(self.col_mu, self.F_mu, True)
-        self.D_mu = np.array([self._scalar(form) for form in self.G_mu])
+        self.sigma_s = np.array([-self.scalar(form) for form in self.Q_s])
+        self.sigma_free = -self.scalar(self.Q_free)
+        self.sigma_mu = -self.scalar(self.Q_mu)
+        self.vector(self.col_mu, self.F_mu, True)
+        self.D_mu = np.array([self.scalar(form) for form in self.G_mu])
+        self._row = None
 
     def accepted(self) -> None:
         """At an accepted point: the new null vectors become the bordering vectors."""
@@ -216,27 +193,32 @@ class FoldSystem:
         v, v_s = self.v
         return self.sigma_u.dot(v) + float(self.sigma_s @ v_s)
 
-    def solve(self, row: State | None, f, g, h: float = 0.0, with_parameter: bool = True, refine=None) -> State:
-        """The Newton/tangent system of (F, G, sigma, arclength) in (u, s, lambda, mu)."""
+    def solve(self, row: State, f, g, h: float = 0.0, with_parameter: bool = True) -> State:
+        """The Newton/tangent system of (F, G, sigma, arclength) in (u, s, lambda, mu) (always with mu)."""
         base, m0 = self.base, self.m0
-        Z = None if base.dense else [*base._columns(), self._J(self.col_mu, self.col_mu.duplicate())]
-        cols = [*base.cols, self.col_mu]
-        row_u = row.u.copy()
-        row_u.scale(self.weight)
-        rows = [*base.G_u, self.sigma_u, row_u]
-        k = m0 + 2
-        D = np.zeros((k, k))
-        D[:m0, : m0 + 1] = base.D
-        D[:m0, m0 + 1] = self.D_mu
-        D[m0, :m0] = self.sigma_s
-        D[m0, m0] = self.sigma_free
-        D[m0, m0 + 1] = self.sigma_mu
-        D[m0 + 1, : m0 + 1] = row.s
-        D[m0 + 1, m0 + 1] = row.p
-        x, y = self._bsolve(False, cols, rows, D, f, np.append(g, h), Z=Z)
+        if self._row is None or not same_state(self._row, row, self.problem.comm):
+            row.u.copy(self._row_u)
+            self._row_u.scale(self.weight)
+            k = m0 + 2
+            D = np.zeros((k, k))
+            D[:m0, : m0 + 1] = base.D
+            D[:m0, m0 + 1] = self.D_mu
+            D[m0, :m0] = self.sigma_s
+            D[m0, m0] = self.sigma_free
+            D[m0, m0 + 1] = self.sigma_mu
+            D[m0 + 1, : m0 + 1] = row.s
+            D[m0 + 1, m0 + 1] = row.p
+            self.newton_solver.factor([*base.cols, self.col_mu], [*base.G_u, self.sigma_u, self._row_u], D)
+            if self._row is not None:
+                self._row.destroy()
+            self._row = row.copy()
+        x, y = self.newton_solver.solve(f, np.append(g, h))
         return State(x, y[: m0 + 1], y[m0 + 1])
 
     def destroy(self) -> None:
+        for solver in (self.null_solver, self.newton_solver):
+            solver.destroy()
+        self._row_u.destroy()
         self.base.destroy()
 
 

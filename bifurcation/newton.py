@@ -1,4 +1,4 @@
-"""Bordered Newton corrector: the field Jacobian factorised once per iterate, borders by block elimination.
+"""Bordered Newton corrector: the whole bordered matrix, factorised by a direct solver that pivots.
 
 The extended systems of continuation have the form
 
@@ -6,30 +6,42 @@ The extended systems of continuation have the form
     [ C^T  D ] [dy] = [g]        B  = [dF/ds_1 .. dF/ds_m, dF/dp] (n x k), k = m + 1
                                  C  = [dG_1/du .. dG_m/du, arclength row] (n x k), D (k x k)
 
-A dense border would destroy the band (1D) or the fill-reducing ordering (2D) of a factorisation
-of the whole matrix, so the engine never assembles it: one factorisation of J is shared by the
-k + 1 right-hand sides J^{-1} f and J^{-1} B, and the k x k Schur complement S = D - C^T J^{-1} B
-is solved densely (it is the same small matrix on every rank: all products are global PETSc dots).
+J is singular where the bordered matrix M is not: at a fold of the field alone, at the bulk
+spinodal of a spatial homogeneous branch (the uniform mode), at branch points. Block elimination
+on a factorisation of J loses digits there (8e-2 relative on a Neumann problem with 100 cells,
+refinement steps converge slowly and not at all on 1e5 cells), and MUMPS refuses an exactly
+singular J under MPI (studies/bench_bordered.py, docs/engine.md). So M is assembled whole
+(`bordered.BorderedMatrix`; the fill-reducing ordering puts its k dense rows and columns last,
+O(n k) fill) and factorised by an LU that pivots: KLU (SuiteSparse) for 1D meshes in serial,
+MUMPS otherwise. Serial systems of at most 64 field dofs (0D problems on one cell) are solved
+densely by LAPACK. The arclength row is a border of M: M is factorised at the first solve after
+`jacobian()` and reused while the row stays the same (a corrector's iterations and the tangent
+after them share one row).
 
-Linear solves are a PETSc KSP under an options prefix per role (default `bif_corrector_`), so
-`-bif_corrector_ksp_type gmres -bif_corrector_pc_type hypre` (command line or PETSC_OPTIONS)
-replaces the default: a direct solver chosen by structure, PETSc's LU with reverse Cuthill-McKee
-ordering for 1D meshes in serial (a band), MUMPS otherwise (nested-dissection PETSc LU where
-MUMPS is missing).
+The KSP of M has an options prefix per role (default `bif_corrector_`), so
+`-bif_corrector_ksp_type gmres -bif_corrector_pc_type ilu` (command line or PETSC_OPTIONS)
+replaces the default direct solver; the options apply to the whole bordered matrix M.
+
+`BorderedSystem` is the interface the continuation loop, events and fold curves use; `LinearSystem`
+is the engine's implementation, `fold_curve.FoldSystem` another.
 """
 from __future__ import annotations
 
 import logging
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from bifurcation import _compat
+from bifurcation.bordered import BorderedMatrix
 from bifurcation.problem import BifurcationProblem
 
-__all__ = ["State", "LinearSystem", "NewtonResult", "correct", "linear_solver", "default_solver"]
+__all__ = ["State", "BorderedSystem", "BorderedSolver", "LinearSystem", "NewtonResult", "correct", "linear_solver",
+           "default_solver", "same_state"]
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
@@ -37,28 +49,29 @@ DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense border
 
 
 def default_solver(comm, tdim: int) -> dict:
-    """The direct solver chosen by structure: {'pc_factor_mat_solver_type': ..., 'pc_factor_mat_ordering_type': ...}."""
-    mumps = PETSc.Sys.hasExternalPackage("mumps")
-    if comm.size == 1 and (tdim <= 1 or not mumps):
-        return {"pc_factor_mat_solver_type": "petsc", "pc_factor_mat_ordering_type": "rcm" if tdim <= 1 else "nd"}
-    return {"pc_factor_mat_solver_type": "mumps"}
+    """The direct solver chosen by structure: {'pc_factor_mat_solver_type': ..., 'pc_factor_mat_ordering_type': ...}.
+
+    Every choice but the last pivots. PETSc's own LU does not, and is the choice only where
+    neither KLU nor MUMPS is installed.
+    """
+    if comm.size == 1 and tdim <= 1 and PETSc.Sys.hasExternalPackage("suitesparse"):
+        return {"pc_factor_mat_solver_type": "klu"}
+    if PETSc.Sys.hasExternalPackage("mumps"):
+        return {"pc_factor_mat_solver_type": "mumps"}
+    return {"pc_factor_mat_solver_type": "petsc", "pc_factor_mat_ordering_type": "nd"}
 
 
-def linear_solver(A: PETSc.Mat, prefix: str, tdim: int) -> PETSc.KSP:
-    """A KSP for J with defaults set in code, so that the options database (prefix) overrides them."""
-    ksp = PETSc.KSP().create(A.getComm())
+def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
+    """A KSP (operators set later) with defaults set in code, so that the options database (prefix) overrides them."""
+    ksp = PETSc.KSP().create(comm)
     ksp.setOptionsPrefix(prefix)
     ksp.setType("preonly")
     pc = ksp.getPC()
     pc.setType("lu")
-    choice = default_solver(A.getComm().tompi4py(), tdim)
+    choice = default_solver(comm.tompi4py(), tdim)
     pc.setFactorSolverType(choice["pc_factor_mat_solver_type"])
     if "pc_factor_mat_ordering_type" in choice:
         pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
-        # J is singular exactly at folds (and, with bordering, at other singular points of the
-        # field block): only an exactly zero pivot is an error, the refinement step copes with tiny ones.
-        pc.setFactorPivot(zeropivot=0.0)
-    ksp.setOperators(A)
     ksp.setFromOptions()
     return ksp
 
@@ -91,16 +104,152 @@ class State:
         self.u.destroy()
 
 
+class BorderedSystem(Protocol):
+    """What continuation (`continuation.run`), events and fold curves ask of a system.
+
+    A system holds a problem at loaded values, the extended unknowns x = (u, s, p) as `State`s
+    (s: the m scalar unknowns the engine sees, p: the continued parameter), and solves the
+    bordered Jacobian of (F, G) extended by one row.
+    """
+
+    problem: BifurcationProblem
+    parameter: str  # the continued parameter
+    m: int  # number of scalar unknowns (entries of State.s)
+    b: PETSc.Vec  # F at the loaded state (after `residual`), Dirichlet rows u - g
+    G: np.ndarray  # the m constraint values at the loaded state (after `residual`)
+    weight: float  # field weight of the inner product (field_weight / number of field dofs)
+    counts: dict  # assemble_J, assemble_F, factor, solve: how many so far
+    seconds: dict  # assemble, factor, solve: seconds inside dolfinx/PETSc so far
+
+    def state(self) -> State:
+        """The problem's current values as a State (a copy)."""
+
+    def load(self, state: State) -> None:
+        """Set the problem's values (field, scalars, parameter) to `state`."""
+
+    def zero_state(self) -> State:
+        """A State of zeros (its own vectors)."""
+
+    def dot(self, a: State, b: State) -> float:
+        """The weighted inner product of the extended space (global under MPI)."""
+
+    def norm(self, a: State) -> float:
+        """sqrt(dot(a, a))."""
+
+    def residual(self) -> None:
+        """Assemble b = F and G at the loaded state."""
+
+    def jacobian(self) -> None:
+        """Assemble the bordered Jacobian at the loaded state (factorised at the next `solve`)."""
+
+    def solve(self, row: State | None, f: PETSc.Vec, g: np.ndarray, h: float = 0.0,
+              with_parameter: bool = True) -> State:
+        """The bordered system at the state of the last `jacobian()`: J du + F_s ds + F_p dp = f,
+        G_u.du + G_s ds + G_p dp = g, and <row, (du, ds, dp)> = h; without the parameter,
+        dp = 0 and the last row is dropped (row may be None). Returns (du, ds, dp)."""
+
+    def scalar(self, form) -> float:
+        """A rank-0 form assembled at the loaded state (global; 0 for None)."""
+
+    def vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
+        """A rank-1 form assembled into vec (ghosts summed), Dirichlet rows zeroed if asked."""
+
+    def parameter_sensitivity(self, name: str) -> State:
+        """d(u, s)/d(name) at fixed continued parameter (used by `events.SensitivityZero`)."""
+
+
+def same_state(a: State, b: State, comm) -> bool:
+    """a == b exactly, on every rank (one collective)."""
+    local = bool(a.p == b.p and np.array_equal(a.s, b.s)
+                 and np.array_equal(a.u.getArray(readonly=True), b.u.getArray(readonly=True)))
+    return comm.allreduce(local, op=MPI.LAND)
+
+
+class BorderedSolver:
+    """[J B; C^T D] [x; y] = [f; g] with k borders: factorised whole by `factor`, then any number of
+    solves, also with the transpose. Field vectors are ghosted like J's; y has k entries, the same
+    on every rank. Serial systems with at most DENSE_LIMIT field dofs are solved by LAPACK."""
+
+    def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict):
+        self.J, self.k = J, k
+        self.counts, self.seconds = counts, seconds
+        comm = J.getComm()
+        self.dense = comm.size == 1 and J.getSize()[0] <= DENSE_LIMIT
+        self.ksp = linear_solver(comm, prefix, tdim)
+        self.matrix = None if self.dense else BorderedMatrix(J, k)
+        self._M = self._rhs = self._out = None
+
+    def factor(self, cols, rows, D: np.ndarray) -> None:
+        """M from J's current values, border columns B (k Vecs), border rows C (k Vecs) and D (k x k)."""
+        started = time.perf_counter()
+        if self.dense:
+            n = self.J.getSize()[0]
+            M = np.zeros((n + self.k, n + self.k))
+            M[:n, :n] = self.J.getValues(range(n), range(n))
+            for j, col in enumerate(cols):
+                M[:n, n + j] = col.getArray(readonly=True)[:n]
+            for i, row in enumerate(rows):
+                M[n + i, :n] = row.getArray(readonly=True)[:n]
+            M[n:, n:] = D
+            self._M = M
+        else:
+            self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
+            try:
+                self.ksp.setUp()
+            except PETSc.Error as error:
+                raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
+            if self._rhs is None:
+                self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
+        self.counts["factor"] += 1
+        self.seconds["factor"] += time.perf_counter() - started
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        """(x, y) for the right-hand side (f, g), with M^T if `transpose`; x is a new Vec like f."""
+        started = time.perf_counter()
+        x = f.duplicate()
+        if self.dense:
+            n = self._M.shape[0] - self.k
+            try:
+                xy = np.linalg.solve(self._M.T if transpose else self._M, np.concatenate([f.getArray(readonly=True)[:n], g]))
+            except np.linalg.LinAlgError as error:
+                raise np.linalg.LinAlgError(f"singular bordered system ({error})") from None
+            x.getArray()[:n] = xy[:n]
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            y = xy[n:]
+        else:
+            self.matrix.join(f, g, self._rhs)
+            (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
+            reason = self.ksp.getConvergedReason()
+            if reason < 0:
+                raise np.linalg.LinAlgError(f"bordered solve failed (KSP reason {reason})")
+            y = self.matrix.split(self._out, x)
+        self.counts["solve"] += 1
+        self.seconds["solve"] += time.perf_counter() - started
+        return x, y
+
+    def destroy(self) -> None:
+        self.ksp.destroy()
+        if self.matrix is not None:
+            self.matrix.destroy()
+            for vec in (self._rhs, self._out):
+                if vec is not None:
+                    vec.destroy()
+
+
 class LinearSystem:
-    """F, G and their derivatives at the problem's current values, and bordered solves with them.
+    """F, G and their derivatives at the problem's current values, and bordered solves with them
+    (the engine's `BorderedSystem`).
 
     `parameter` is the continued parameter (its column dF/dp is the last border column).
     field_weight/N weights the field in the inner product of the extended space, so that
-    arclength does not grow with the mesh.
+    arclength does not grow with the mesh. After `jacobian()`: `A` holds J (PETSc Mat), `cols`
+    the border columns [dF/ds_1 .. dF/ds_m, dF/dp], `G_u` the constraint rows dG_j/du (Vecs),
+    `D` the m x (m + 1) array [dG/ds | dG/dp]; `solver` is the `BorderedSolver` of the
+    continuation system and `ksp` its KSP (under `prefix`).
     """
 
     def __init__(self, problem: BifurcationProblem, parameter: str, prefix: str = "bif_corrector_",
-                 field_weight: float = 1.0, refine: int = 1):
+                 field_weight: float = 1.0):
         self.problem, self.parameter = problem, parameter
         self.m = problem.n_scalars
         self.A = _compat.create_matrix(problem.jacobian)
@@ -111,16 +260,15 @@ class LinearSystem:
         self.G = np.zeros(self.m)
         self.D = np.zeros((self.m, self.m + 1))  # [dG/ds | dG/dp]
         self.weight = field_weight / problem.size()
-        self.refine = refine
-        # Tiny serial systems (0D problems on one cell) are solved densely with LAPACK's pivoting:
-        # there block elimination gains nothing, and a nearly singular field block (a fold in the
-        # field alone, bordered away by a scalar unknown) would cost it digits.
-        self.dense = problem.comm.size == 1 and problem.size() <= DENSE_LIMIT
-        self._J = None
-        self.ksp = linear_solver(self.A, prefix, problem.u.function_space.mesh.topology.dim)
-        self._Z = None
         self.counts = {"assemble_J": 0, "assemble_F": 0, "factor": 0, "solve": 0}
         self.seconds = {"assemble": 0.0, "factor": 0.0, "solve": 0.0}  # time inside dolfinx/PETSc
+        self.solver = BorderedSolver(self.A, self.m + 1, prefix, problem.u.function_space.mesh.topology.dim,
+                                     self.counts, self.seconds)
+        self.ksp = self.solver.ksp
+        self._row_u = self.b.duplicate()  # the weighted field part of the factorised arclength row
+        self._row: State | None = None  # the row of the current factorisation (None: none since jacobian())
+        self._parameter_row = self.zero_state()  # dp = 0: the system in (u, s) alone
+        self._parameter_row.p = 1.0
 
     # -- the state ----------------------------------------------------------------
     def state(self) -> State:
@@ -146,12 +294,14 @@ class LinearSystem:
         return float(np.sqrt(self.dot(a, a)))
 
     # -- assembly -------------------------------------------------------------------
-    def _scalar(self, form) -> float:
+    def scalar(self, form) -> float:
+        """A rank-0 form at the loaded state, summed over ranks (0 for None)."""
         if form is None:
             return 0.0
         return self.problem.comm.allreduce(_compat.assemble_scalar(form))
 
-    def _vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
+    def vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
+        """A rank-1 form into vec (zero for None), ghost contributions summed; Dirichlet rows zeroed if asked."""
         with vec.localForm() as local:
             local.set(0.0)
         if form is not None:
@@ -170,161 +320,66 @@ class LinearSystem:
         _assemble.apply_lifting(self.b, [p.jacobian], bcs=[p.bcs], x0=[p.x], scale=-1.0)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         _assemble.set_bc(self.b, p.bcs, p.x, -1.0)
-        self.G = np.array([self._scalar(form) for form in p.G])
+        self.G = np.array([self.scalar(form) for form in p.G])
         self.counts["assemble_F"] += 1
         self.seconds["assemble"] += time.perf_counter() - started
 
     def jacobian(self) -> None:
-        """J (factorised), the border columns, the constraint rows and D, at the loaded state."""
+        """J, the border columns, the constraint rows and D at the loaded state (factorised at the next solve)."""
         p = self.problem
         started = time.perf_counter()
         self.A.zeroEntries()
         _assemble.assemble_matrix(self.A, p.jacobian, bcs=p.bcs)
         self.A.assemble()
         for k in range(self.m):
-            self._vector(self.cols[k], p.F_s[k], True)
-            self._vector(self.G_u[k], p.G_u[k], False)
-        self._vector(self.cols[self.m], self.F_p, True)
+            self.vector(self.cols[k], p.F_s[k], True)
+            self.vector(self.G_u[k], p.G_u[k], False)
+        self.vector(self.cols[self.m], self.F_p, True)
         for j in range(self.m):
-            self.D[j, : self.m] = [self._scalar(form) for form in p.G_s[j]]
-            self.D[j, self.m] = self._scalar(self.G_p[j])
-        assembled = time.perf_counter()
-        if self.dense:
-            n = self.A.getSize()[0]
-            self._J = self.A.getValues(range(n), range(n))
-        else:
-            self.ksp.setOperators(self.A)
-            self.ksp.setUp()
-        self.seconds["assemble"] += assembled - started
-        self.seconds["factor"] += time.perf_counter() - assembled
-        self._Z = None
+            self.D[j, : self.m] = [self.scalar(form) for form in p.G_s[j]]
+            self.D[j, self.m] = self.scalar(self.G_p[j])
+        self.seconds["assemble"] += time.perf_counter() - started
+        self._row = None
         self.counts["assemble_J"] += 1
-        self.counts["factor"] += 1
 
     # -- solves ----------------------------------------------------------------------
-    def _solve(self, rhs: PETSc.Vec, out: PETSc.Vec) -> PETSc.Vec:
-        started = time.perf_counter()
-        self.ksp.solve(rhs, out)
-        self.seconds["solve"] += time.perf_counter() - started
-        reason = self.ksp.getConvergedReason()
-        if reason < 0:
-            raise np.linalg.LinAlgError(f"linear solve failed (KSP reason {reason})")
-        self.counts["solve"] += 1
-        return out
-
-    def _columns(self):
-        """Z = J^{-1} B for all border columns, computed once per factorisation."""
-        if self._Z is None:
-            self._Z = [self._solve(col, col.duplicate()) for col in self.cols]
-        return self._Z
-
-    def solve(self, row: State | None, f: PETSc.Vec, g: np.ndarray, h: float = 0.0, with_parameter: bool = True,
-              refine: int | None = None) -> State:
+    def solve(self, row: State | None, f: PETSc.Vec, g: np.ndarray, h: float = 0.0, with_parameter: bool = True) -> State:
         """Solve the bordered system; returns (du, ds, dp) as a State.
 
         Rows: J du + F_s ds + F_p dp = f;  G_u.du + G_s ds + G_p dp = g;  and, if with_parameter,
         <row, (du, ds, dp)> = h (row weighted like `dot`). Without the parameter, dp = 0 and
-        the system is the Jacobian of (F, G) in (u, s) alone. `refine` steps of iterative
-        refinement (default self.refine); Newton steps need none, the residual is recomputed anyway.
+        the system is the Jacobian of (F, G) in (u, s) alone: the last row is dp = 0.
         """
-        if self.dense:
-            return self._dense(row, f, g, h, with_parameter)
-        solution = self._eliminate(row, f, g, h, with_parameter)
-        for _ in range(self.refine if refine is None else refine):
-            # One step of iterative refinement makes block elimination stable even where J is
-            # nearly singular (Govaerts & Pryce, 1993): solve again for the residual of the full system.
-            r_f, r_g, r_h = self._bordered_residual(solution, row, f, g, h, with_parameter)
-            correction = self._eliminate(row, r_f, r_g, r_h, with_parameter)
-            solution.axpy(1.0, correction)
-            correction.destroy()
-            r_f.destroy()
-        return solution
-
-    def _dense(self, row, f, g, h, with_parameter) -> State:
-        m, n = self.m, self._J.shape[0]
-        k = m + 1 if with_parameter else m
-        M = np.zeros((n + k, n + k))
-        M[:n, :n] = self._J
-        for j in range(k):
-            M[:n, n + j] = self.cols[j].getArray(readonly=True)[:n]
-        for i in range(m):
-            M[n + i, :n] = self.G_u[i].getArray(readonly=True)[:n]
-        M[n:n + m, n:] = self.D[:, :k]
-        rhs = np.concatenate([f.getArray(readonly=True)[:n], g, [h] if with_parameter else []])
-        if with_parameter:
-            M[n + m, :n] = self.weight * row.u.getArray(readonly=True)[:n]
-            M[n + m, n:n + m] = row.s
-            M[n + m, n + m] = row.p
-        try:
-            y = np.linalg.solve(M, rhs)
-        except np.linalg.LinAlgError as error:
-            raise np.linalg.LinAlgError(f"singular bordered system ({error})") from None
-        self.counts["solve"] += 1
-        u = f.duplicate()
-        u.getArray()[:n] = y[:n]
-        u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        return State(u, y[n:n + m], y[n + m] if with_parameter else 0.0)
-
-    def _bordered_residual(self, x: State, row, f, g, h, with_parameter):
-        m = self.m
-        r = f.copy()
-        Jx = f.duplicate()
-        self.A.mult(x.u, Jx)
-        r.axpy(-1.0, Jx)
-        Jx.destroy()
-        y = np.append(x.s, x.p) if with_parameter else x.s
-        for j in range(len(y)):
-            r.axpy(-y[j], self.cols[j])
-        r_g = np.array([g[i] - self.G_u[i].dot(x.u) - self.D[i, : len(y)] @ y for i in range(m)])
-        r_h = h - self.dot(row, x) if with_parameter else 0.0
-        return r, r_g, r_h
-
-    def _eliminate(self, row, f, g, h, with_parameter) -> State:
-        m = self.m
-        Z = self._columns()
-        k = m + 1 if with_parameter else m
-        z0 = self._solve(f, f.duplicate())
-        rows = list(self.G_u)
-        D = np.zeros((k, k))
-        D[:m, :k] = self.D[:, :k]
-        rhs = np.zeros(k)
-        rhs[:m] = g
-        if with_parameter:
-            D[m, :m] = row.s
-            D[m, m] = row.p
-            rhs[m] = h
-        # S = D - C^T Z, rhs - C^T z0 (global dots: every rank holds the same small system)
-        S = D.copy()
-        for i in range(k):
-            r = rows[i] if i < m else row.u
-            scale = 1.0 if i < m else self.weight
-            rhs[i] -= scale * r.dot(z0)
-            for j in range(k):
-                S[i, j] -= scale * r.dot(Z[j])
-        y = np.linalg.solve(S, rhs) if k else np.zeros(0)
-        for j in range(k):
-            z0.axpy(-y[j], Z[j])
-        return State(z0, y[:m], y[m] if with_parameter else 0.0)
+        if not with_parameter:
+            row, h = self._parameter_row, 0.0
+        if self._row is None or not same_state(self._row, row, self.problem.comm):
+            row.u.copy(self._row_u)
+            self._row_u.scale(self.weight)
+            self.solver.factor(self.cols, [*self.G_u, self._row_u], np.vstack([self.D, np.append(row.s, row.p)]))
+            if self._row is not None:
+                self._row.destroy()
+            self._row = row.copy()
+        u, y = self.solver.solve(f, np.append(g, h))
+        return State(u, y[: self.m], y[self.m] if with_parameter else 0.0)
 
     def parameter_sensitivity(self, name: str) -> State:
         """d(u, s)/d(name) at fixed continued parameter: solves [J F_s; G_u G_s] w = -[F_q; G_q]."""
         F_q, G_q = self.problem.parameter_forms(name)
         f = self.b.duplicate()
-        self._vector(f, F_q, True)
+        self.vector(f, F_q, True)
         f.scale(-1.0)
-        g = -np.array([self._scalar(form) for form in G_q])
+        g = -np.array([self.scalar(form) for form in G_q])
         out = self.solve(None, f, g, with_parameter=False)
         f.destroy()
         return out
 
     def destroy(self) -> None:
-        self.ksp.destroy()
+        self.solver.destroy()
         self.A.destroy()
-        for vec in [self.b, *self.cols, *self.G_u]:
+        for vec in [self.b, *self.cols, *self.G_u, self._row_u, self._parameter_row.u]:
             vec.destroy()
-        if self._Z is not None:
-            for vec in self._Z:
-                vec.destroy()
+        if self._row is not None:
+            self._row.destroy()
 
 
 @dataclass(frozen=True)
@@ -335,7 +390,7 @@ class NewtonResult:
     reason: str = ""
 
 
-def correct(system: LinearSystem, guess: State, row: State, target: float, max_iterations: int = 10,
+def correct(system: BorderedSystem, guess: State, row: State, target: float, max_iterations: int = 10,
             step_tolerance: float = 1e-10, divergence_factor: float = 2.0) -> NewtonResult:
     """Newton on F = 0, G = 0, <row, x> = target, from `guess` (not modified).
 
@@ -351,7 +406,7 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
         f = system.b.copy()
         f.scale(-1.0)
         try:
-            dx = system.solve(row, f, -system.G, target - system.dot(row, x), refine=0)
+            dx = system.solve(row, f, -system.G, target - system.dot(row, x))
         except np.linalg.LinAlgError as error:
             f.destroy()
             return NewtonResult(x, iteration, False, str(error))
@@ -368,24 +423,3 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
             return NewtonResult(x, iteration, False, f"Newton diverging (step {size:.3g} after {previous:.3g})")
         previous = size
     return NewtonResult(x, max_iterations, False, f"no convergence in {max_iterations} Newton iterations")
-
-
-def block_solve(solve, cols, rows, D, f, g, Z=None):
-    """[J B; C^T D] [x; y] = [f; g] by block elimination; `solve(rhs, out)` applies J^{-1} (or J^{-T}).
-
-    cols (B) and rows (C) are lists of PETSc Vecs, D a k x k array, g a length-k array; Z, if given,
-    is the list J^{-1} B (reused across right-hand sides). Returns (x, y).
-    """
-    k = len(cols)
-    Z = Z if Z is not None else [solve(col, col.duplicate()) for col in cols]
-    x = solve(f, f.duplicate())
-    S = np.array(D, dtype=float).reshape(k, k).copy()
-    rhs = np.array(g, dtype=float).copy()
-    for i in range(k):
-        rhs[i] -= rows[i].dot(x)
-        for j in range(k):
-            S[i, j] -= rows[i].dot(Z[j])
-    y = np.linalg.solve(S, rhs) if k else np.zeros(0)
-    for j in range(k):
-        x.axpy(-y[j], Z[j])
-    return x, y
