@@ -23,7 +23,7 @@ import numpy as np
 from bifurcation import io
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.events import Event, TestFunction, functional_value, locate, tangent
-from bifurcation.newton import LinearSystem, State, correct
+from bifurcation.newton import LinearSystem, NewtonResult, State, correct
 from bifurcation.problem import BifurcationProblem
 
 __all__ = ["ContinuationSettings", "Point", "Branch", "JsonLines", "continuation", "point_record", "run"]
@@ -235,7 +235,7 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
     while len(branch.points) <= settings.max_steps and not branch.stop_reason:
         clock = time.perf_counter()
         guess = x.copy().axpy(h, t)
-        result = correct(system, guess, t, system.dot(t, guess), **settings.newton)
+        result = _agreed(correct(system, guess, t, system.dot(t, guess), **settings.newton))
         guess.destroy()
         if result.converged:
             new_t = tangent(system, t)
@@ -257,7 +257,7 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
             bound = hi if y.p > hi else lo
             weight = (bound - x.p) / (y.p - x.p)
             guess = x.copy().scale(1.0 - weight).axpy(weight, y)
-            at_bound = correct(system, guess, e_p, bound, **settings.newton)
+            at_bound = _agreed(correct(system, guess, e_p, bound, **settings.newton))
             if at_bound.converged:
                 y, iterations = at_bound.state, at_bound.iterations
                 new_t = tangent(system, t)
@@ -328,10 +328,10 @@ def _first_point(system, branch, writer, settings, tests, stability, start, star
     name = system.parameter
     clock = time.perf_counter()
     if start is None:
-        first = correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton)
+        first = _agreed(correct(system, system.state(), e_p, system.problem.get_parameter(name), **settings.newton))
         orientation = _unit(system, "p", settings.direction)
     else:
-        first = correct(system, start, start_tangent, system.dot(start_tangent, start), **settings.newton)
+        first = _agreed(correct(system, start, start_tangent, system.dot(start_tangent, start), **settings.newton))
         orientation = start_tangent
     if not first.converged:
         raise ConvergenceError(f"first point at {name} = {first.state.p:.12g}: {first.reason}")
@@ -348,6 +348,20 @@ def _crossings_to_separate(solver, before, after) -> bool:
         return False
     values = np.sort(np.abs(after.eigenvalues.real))[:jump]
     return float(values[-1] - values[0]) > solver.settings.cluster * float(np.median(np.abs(after.eigenvalues)))
+
+
+def _agreed(result: NewtonResult) -> NewtonResult:
+    """The corrector's verdict, the same on every rank of the run: a failure on one rank (a NaN
+    that only it sees, in a problem each rank solves alone) is a failure on all, so that every
+    rank takes the same branch of the loop and none waits for the others forever."""
+    comm = io.world()
+    if comm is None or comm.size == 1:
+        return result
+    from mpi4py import MPI
+
+    if comm.allreduce(bool(result.converged), op=MPI.LAND) == result.converged:
+        return result
+    return NewtonResult(result.state, result.iterations, False, "the corrector failed on another MPI rank")
 
 
 def _stability(system, solver, state):
