@@ -1,0 +1,87 @@
+"""The JIT cache on first runs: no compiler chatter on stderr, and a compilation that was
+interrupted (its cache entry left without FFCx's `.c.cached` mark) does not break later runs."""
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bifurcation import jit
+from bifurcation.errors import EnvironmentFault
+from conftest import run_env
+
+BRANCH = ["homogeneous-branch", "--max-steps", "1", "--quiet", "--json"]
+
+
+def _run(cache: Path, *args):
+    env = {**run_env(), "XDG_CACHE_HOME": str(cache)}  # dolfinx's cache: $XDG_CACHE_HOME/fenics
+    return subprocess.run([str(Path(sys.executable).parent / "granular-bif"), *args],
+                          capture_output=True, text=True, env=env, timeout=180)
+
+
+def _timeout(source: Path) -> TimeoutError:  # FFCx 0.5's message, verbatim but for the file
+    return TimeoutError("JIT compilation timed out, probably due to a failed previous compile.\n"
+                        f"        Try cleaning cache (e.g. remove {source}) or increase timeout parameter.")
+
+
+def test_first_run_is_quiet_and_an_interrupted_entry_is_compiled_again(tmp_path):
+    first = _run(tmp_path, *BRANCH)
+    assert first.returncode == 0, first.stderr
+    assert first.stderr == ""  # no "running build_ext", no gcc command lines
+    # What a compilation killed between claiming its entry and finishing it leaves behind.
+    marks = sorted((tmp_path / "fenics").glob("libffcx_forms_*.c.cached"))
+    assert marks
+    marks[0].unlink()
+    source = marks[0].with_suffix("")
+    past = time.time() - 2 * jit.STALE_AFTER_S
+    for path in source.parent.glob(source.stem + ".*"):
+        os.utime(path, (past, past))
+    again = _run(tmp_path, *BRANCH)
+    assert again.returncode == 0, again.stderr
+    (line,) = again.stderr.strip().splitlines()  # one warning, saying what was done
+    assert f"removed {source}" in line
+    results = [json.loads(run.stdout) for run in (first, again)]
+    for result in results:
+        del result["timing"]
+    assert results[0] == results[1]
+    assert marks[0].exists()  # the entry is complete again
+
+
+def test_an_entry_written_to_recently_is_named_not_removed(tmp_path):
+    source = tmp_path / "libffcx_forms_0123.c"
+    source.write_text("")
+
+    def compile_():
+        raise _timeout(source)
+
+    with pytest.raises(EnvironmentFault) as error:
+        jit.retrying(compile_)
+    assert f"remove {source}" in str(error.value) and len(str(error.value).splitlines()) == 1
+    assert source.exists()
+
+
+def test_a_stale_entry_is_removed_and_the_compilation_retried_once(tmp_path):
+    source = tmp_path / "libffcx_forms_0123.c"
+    source.write_text("")
+    past = time.time() - 2 * jit.STALE_AFTER_S
+    os.utime(source, (past, past))
+    calls = []
+
+    def compile_():
+        calls.append(source.exists())
+        if source.exists():
+            raise _timeout(source)
+        return "compiled"
+
+    assert jit.retrying(compile_) == "compiled" and calls == [True, False]
+
+
+def test_other_errors_pass_through():
+    def fails():
+        raise RuntimeError("gcc: error: something else")
+
+    with pytest.raises(RuntimeError, match="something else"):
+        jit.retrying(fails)
