@@ -8,7 +8,17 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["world", "is_root", "to_jsonable", "dumps", "write_atomic", "write_json"]
+__all__ = ["world", "under_mpi_launcher", "is_root", "to_jsonable", "dumps", "write_atomic", "write_json"]
+
+
+# Set by the MPI launchers (Open MPI, MPICH/Hydra, PMIx) in every process they start.
+_LAUNCHER_VARIABLES = ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK")
+
+
+def under_mpi_launcher() -> bool:
+    """True in a process started by mpirun/mpiexec. Outside one, a process is a rank-0 singleton
+    and needs no MPI: importing mpi4py.MPI alone takes about a quarter of a second."""
+    return any(name in os.environ for name in _LAUNCHER_VARIABLES)
 
 
 def world():
@@ -21,6 +31,8 @@ def world():
 
 
 def is_root() -> bool:
+    if not under_mpi_launcher():
+        return True
     comm = world()
     return comm is None or comm.rank == 0
 

@@ -36,7 +36,7 @@ def _check(name: str, value: float, params) -> None:
     if name == "f" and not 0 < value < 1:
         raise InputError(f"--start/--stop {value!r} is outside the allowed range: 0 < f < 1")
     if name == "gamma" and not value > params.gamma1:
-        raise InputError(f"--start/--stop {value!r} is outside the allowed range: gamma > gamma1 = {params.gamma1:g}")
+        raise InputError(f"--start/--stop {value!r} is outside the allowed range: gamma > gamma1 = {params.gamma1!r}")
 
 
 def _run(args: argparse.Namespace) -> Report:
@@ -72,14 +72,14 @@ def _run(args: argparse.Namespace) -> Report:
     data = {"param": name, "start": start, "stop": stop, "reached": points[-1][name], "points": points, "special": special,
             "stop_reason": branch.stop_reason, "preset": args.preset, "params": params.as_dict(),
             "stream": None if stream is None else str(stream)}
-    fixed = f"Gamma = {params.gamma:g}" if name == "f" else f"f = {args.f:g}"
+    fixed = f"Gamma = {params.gamma!r}" if name == "f" else f"f = {args.f!r}"
     reached = points[-1][name]
-    lines = [f"homogeneous branch in {name} from {start:g} to {stop:g} at {fixed}: {len(points)} points ({branch.stop_reason})"]
+    lines = [f"homogeneous branch in {name} from {start!r} to {stop!r} at {fixed}: {len(points)} points ({branch.stop_reason})"]
     if branch.stop_reason != "parameter bound":
-        lines.append(f"  stopped at {name} = {reached:.12g} before reaching --stop {stop:g}; raise --max-steps or --step to go on")
+        lines.append(f"  stopped at {name} = {reached:.12g} before reaching --stop {stop!r}; raise --max-steps or --step to go on")
     lines += [f"  {s['kind']}: f = {s['f']:.12g}, Gamma = {s['gamma']:.12g}, p = {s['p']:.12g}" for s in special]
     if not special:
-        lines.append(f"  no spinodal between {name} = {start:g} and {reached:.12g}")
+        lines.append(f"  no spinodal between {name} = {start!r} and {reached:.12g}")
     return Report("\n".join(lines), data, {"homogeneous-branch.png": lambda path: _plot(data, path)})
 
 
@@ -99,4 +99,4 @@ def _plot(data: dict, path: Path) -> None:
 
 
 COMMANDS = [Command("homogeneous-branch", "homogeneous branch continued in f or Gamma, spinodal located",
-                    _arguments, _run)]
+                    _arguments, _run, files=("homogeneous-branch.png", f"{STREAM} (streamed point by point)"))]

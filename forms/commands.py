@@ -27,13 +27,27 @@ _MODEL_OPTIONS = {
 }
 
 
-def add_model_options(parser: argparse.ArgumentParser) -> None:
+def _preset_values(name: str) -> str:
+    """The presets' values of a model constant, for --help: '0.9 in every preset', 'fig1 0.4335, ...'."""
+    values = {key: getattr(params, name) for key, params in sorted(PRESETS.items())}
+    if len(set(values.values())) == 1:
+        return f"{next(iter(values.values()))!r} in every preset"
+    return ", ".join(f"{key} {value!r}" for key, value in values.items())
+
+
+def add_model_options(parser: argparse.ArgumentParser, gamma: bool = True) -> None:
+    """The model options; gamma=False for commands that span every Gamma themselves."""
     group = parser.add_argument_group("model (defaults from the preset)")
     group.add_argument("--preset", choices=sorted(PRESETS), default="fig3", help="parameter set (default fig3)")
     for name, help in _MODEL_OPTIONS.items():
+        if name == "gamma" and not gamma:
+            continue
         allowed = ALLOWED_RANGES[name]
-        group.add_argument(f"--{name}", type=number(allowed), metavar="X", help=f"{help}; {allowed}")
-    group.add_argument("--gradient-flux", action="store_true", default=None, help="add the density-gradient heat flux")
+        default = ("0.5 (1 - r^2), r = 1 - R/sqrt(pi/2)" if name == "mu0"
+                   else f"the preset's: {_preset_values(name)}")
+        group.add_argument(f"--{name}", type=number(allowed), metavar="X", help=f"{help}; {allowed} (default {default})")
+    group.add_argument("--gradient-flux", action="store_true", default=None,
+                       help="add the density-gradient heat flux (default off in every preset)")
 
 
 def _option_error(error: ParameterError) -> InputError:
@@ -41,13 +55,22 @@ def _option_error(error: ParameterError) -> InputError:
 
 
 def model_from_args(args: argparse.Namespace) -> ModelParameters:
-    """The preset with the command line's overrides, validated; bad values name their option."""
-    overrides = {name: getattr(args, name) for name in _MODEL_OPTIONS}
+    """The preset with the command line's overrides, validated; bad values name their option,
+    and a value the user did not type is said to be the preset's."""
+    overrides = {name: getattr(args, name, None) for name in _MODEL_OPTIONS}
     if args.mu0 is not None and not args.gradient_flux:
         raise InputError("--mu0 has no effect without --gradient-flux")
+    base = PRESETS[args.preset]
+    if not hasattr(args, "gamma") and args.gamma1 is not None and not base.gamma > args.gamma1:
+        # The command spans every Gamma > Gamma_1 and takes no --gamma: the model's own Gamma
+        # only has to be valid; it does not enter the result.
+        overrides["gamma"] = 2 * args.gamma1 + 1
     try:
         return preset(args.preset, gradient_flux=args.gradient_flux, **overrides)
     except ParameterError as error:
+        if error.name == "gamma" and overrides["gamma"] is None:
+            raise InputError(f"--gamma1 {args.gamma1!r} must be below gamma = {base.gamma!r} (the preset "
+                             f"{args.preset}'s value; set --gamma too)") from None
         raise _option_error(error) from None
 
 
@@ -79,7 +102,7 @@ def _homogeneous(args: argparse.Namespace) -> Report:
     }
     compressibility = "negative compressibility: the uniform gas is unstable" if slope < 0 else "positive compressibility"
     summary = "\n".join([
-        f"homogeneous state at f = {args.f:g}, Gamma = {params.gamma:g} (preset {args.preset})",
+        f"homogeneous state at f = {args.f!r}, Gamma = {params.gamma!r} (preset {args.preset})",
         f"  pressure p         = {values['p']:.12g}",
         f"  T_h, E_v, T_v      = {values['T_h']:.12g}, {values['E_v']:.12g}, {values['T_v']:.12g}",
         f"  dp/df              = {slope:.6g} ({compressibility})",
@@ -101,10 +124,10 @@ def _spinodal(args: argparse.Namespace) -> Report:
     f, p, eps = (_float_or_none(getattr(result, key)[0]) for key in ("f", "p", "eps"))
     data = {"gamma": params.gamma, "f": f, "p": p, "eps": eps, "preset": args.preset, "params": params.as_dict()}
     if f is None:
-        summary = f"no spinodal at Gamma = {params.gamma:g}: p_hom(f) rises all the way to close packing"
+        summary = f"no spinodal at Gamma = {params.gamma!r}: p_hom(f) rises all the way to close packing"
     else:
         summary = "\n".join([
-            f"bulk spinodal (dp/df = 0) at Gamma = {params.gamma:g} (preset {args.preset})",
+            f"bulk spinodal (dp/df = 0) at Gamma = {params.gamma!r} (preset {args.preset})",
             f"  f = {f:.15g}  (zeta - 1 = {eps:.6e})",
             f"  p = {p:.12g}; the homogeneous gas is unstable for f beyond it",
         ])
@@ -121,10 +144,10 @@ def _binodal(args: argparse.Namespace) -> Report:
     data = {"gamma": params.gamma, **values, "newton_iterations": result.iterations,
             "preset": args.preset, "params": params.as_dict()}
     if values["P"] is None:
-        summary = f"no coexistence at Gamma = {params.gamma:g} (at or above the critical point)"
+        summary = f"no coexistence at Gamma = {params.gamma!r} (at or above the critical point)"
     else:
         summary = "\n".join([
-            f"coexistence (area rule, Eq. 8) at Gamma = {params.gamma:g} (preset {args.preset})",
+            f"coexistence (area rule, Eq. 8) at Gamma = {params.gamma!r} (preset {args.preset})",
             f"  pressure P*  = {values['P']:.12g}",
             f"  gas f_gas    = {values['f_gas']:.15g}  (zeta_g - 1 = {values['eps_gas']:.6e}); dense f = 1",
             f"  |W| / int|F Phi| = {values['area_residual']:.1e}, estimated relative error {values['error']:.1e}",
@@ -136,7 +159,7 @@ def _phase_diagram_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gamma-max", type=number("gamma-max > gamma1"), metavar="G",
                         help="top of the Gamma range (default: the critical point)")
     parser.add_argument("--points", type=count(3), default=100, metavar="N", help="Gamma values per curve (default 100)")
-    add_model_options(parser)
+    add_model_options(parser, gamma=False)
 
 
 def _phase_diagram(args: argparse.Namespace) -> Report:
@@ -144,14 +167,14 @@ def _phase_diagram(args: argparse.Namespace) -> Report:
 
     params = model_from_args(args)
     if args.gamma_max is not None and args.gamma_max <= params.gamma1:
-        raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma1 = {params.gamma1:g}")
+        raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma1 = {params.gamma1!r}")
     log.info("phase diagram: spinodal, binodal and %d variants at %d values of Gamma", len(VARIANTS), args.points)
     diagram = phase_diagram(params, gamma_max=args.gamma_max, points=args.points)
     data = {**diagram.as_dict(), "preset": args.preset}
     crit = diagram.critical
     if diagram.f_c is None:
         summary = "\n".join([
-            f"phase diagram (preset {args.preset}): no coexistence at any Gamma > Gamma_1 = {params.gamma1:g}",
+            f"phase diagram (preset {args.preset}): no coexistence at any Gamma > Gamma_1 = {params.gamma1!r}",
             f"  p_hom(f) rises up to close packing wherever delta0/Gamma^2 <= 1 (sqrt(delta0) = {crit.gamma_formula:.6g})"
             if not np.isfinite(crit.gamma) else f"  critical point Gamma_c = {crit.gamma:.12g} lies within the sampled range's margin",
         ])
@@ -159,7 +182,7 @@ def _phase_diagram(args: argparse.Namespace) -> Report:
         errors = [diagram.binodal.error.max(), *(curve.error.max() for _, curve in diagram.variants.values())]
         summary = "\n".join([
             f"phase diagram (preset {args.preset}, {args.points} values of Gamma per curve)",
-            f"  Gamma_1 = {params.gamma1:g}: below it the particles do not leave the plate",
+            f"  Gamma_1 = {params.gamma1!r}: below it the particles do not leave the plate",
             f"  critical point: Gamma_c = {crit.gamma:.12g}, f = 1, p_c = {crit.p:.10g}"
             f"  (formulas: {crit.gamma_formula:.12g}, {crit.p_formula:.10g})",
             f"  lowest coexisting f: f_c = {diagram.f_c:.10g} (at Gamma = {diagram.binodal.gamma[0]:.7g})",
@@ -172,10 +195,12 @@ def _phase_diagram(args: argparse.Namespace) -> Report:
     return Report(summary, data, figures={"phase-diagram.png": writer("png"), "phase-diagram.pdf": writer("pdf")})
 
 
+# The 0D commands solve with numpy alone: no PETSc options apply to them.
 COMMANDS = [
-    Command("homogeneous", "uniform steady state at one (f, Gamma)", _homogeneous_arguments, _homogeneous),
-    Command("spinodal", "bulk spinodal dp_hom/df = 0 at one Gamma", add_model_options, _spinodal),
-    Command("binodal", "coexistence of cluster and gas by the area rule at one Gamma", add_model_options, _binodal),
+    Command("homogeneous", "uniform steady state at one (f, Gamma)", _homogeneous_arguments, _homogeneous, petsc=False),
+    Command("spinodal", "bulk spinodal dp_hom/df = 0 at one Gamma", add_model_options, _spinodal, petsc=False),
+    Command("binodal", "coexistence of cluster and gas by the area rule at one Gamma", add_model_options, _binodal,
+            petsc=False),
     Command("phase-diagram", "binodals, spinodal and critical point in the (f, Gamma) plane (paper Fig. 3)",
-            _phase_diagram_arguments, _phase_diagram),
+            _phase_diagram_arguments, _phase_diagram, files=("phase-diagram.png", "phase-diagram.pdf"), petsc=False),
 ]

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bifurcation.errors import ConvergenceError
+from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.roots import bracketed_roots
 from forms import closures as cl
-from forms.parameters import ModelParameters, ParameterError, check_filling_fraction
+from forms.parameters import LARGEST_GAMMA, ModelParameters, ParameterError, check_filling_fraction
 
 __all__ = [
     "HomogeneousState",
@@ -69,9 +69,9 @@ class HomogeneousState:
 
 def _check_gamma(params: ModelParameters, gamma) -> np.ndarray:
     gamma = np.asarray(params.gamma if gamma is None else gamma, dtype=float)
-    bad = ~(np.isfinite(gamma) & (gamma > params.gamma1))
+    bad = ~(np.isfinite(gamma) & (gamma > params.gamma1) & (gamma <= LARGEST_GAMMA))
     if bad.any():
-        raise ParameterError("gamma", float(gamma[bad].flat[0]), f"gamma > gamma1 = {params.gamma1:g}")
+        raise ParameterError("gamma", float(gamma[bad].flat[0]), f"gamma1 = {params.gamma1!r} < gamma <= {LARGEST_GAMMA:g}")
     return gamma
 
 
@@ -120,13 +120,13 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     while pending.size:
         q_hi, _ = value_and_slope(hi[pending], pending)
         if not np.all(np.isfinite(q_hi)):
-            _fail(pending[~np.isfinite(q_hi)], f, gamma, "the heat balance is not finite (inputs beyond double precision)")
+            _fail(pending[~np.isfinite(q_hi)], f, gamma, "the heat balance is not finite", InputError)
         pending = pending[~(q_hi > 0)]
         lo[pending] = hi[pending]
         hi[pending] += np.log(2.0)
         underflow = ~(cl.saturation_pressure(eps[pending], k.at(pending)) * np.exp(-np.exp(hi[pending])) > 0)
         if underflow.any():
-            _fail(pending[underflow], f, gamma, "the pressure is below the smallest floating-point number")
+            _fail(pending[underflow], f, gamma, "the pressure is below the smallest floating-point number", InputError)
 
     y = hi.copy() if guess is None else np.clip(np.log(-guess), lo, hi)
     q_lo, q_hi = np.full(eps.shape, -1.0), np.ones(eps.shape)  # values at the bracket ends
@@ -157,9 +157,15 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     _fail(active, f, gamma, f"pressure not converged in {_MAX_ITERATIONS} iterations")
 
 
-def _fail(points, f, gamma, what):
+def _fail(points, f, gamma, what, error=ConvergenceError):
+    """Raise error at the first of points. InputError: the inputs, each within its range, together
+    give a state beyond double precision (no solver could do better); ConvergenceError: the solver failed."""
     first = points[0]
-    raise ConvergenceError(f"homogeneous state: {what} at f = {f[first]!r}, gamma = {gamma[first]!r}")
+    where = f"at f = {f[first]!r}, gamma = {gamma[first]!r}"
+    if error is InputError:
+        raise InputError(f"homogeneous state {where}: {what}; these inputs together are beyond double precision "
+                         "(allowed: states that fit in it)")
+    raise ConvergenceError(f"homogeneous state: {what} {where}")
 
 
 def balance_residuals(eps, T, E_v, k):
@@ -187,8 +193,9 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
 
     f and gamma broadcast against each other; gamma defaults to params.gamma. Instead of f,
     eps = 1/f - 1 = zeta - 1 may be given, for states within 1e-16 of close packing. Raises
-    ParameterError for f outside (0, 1) or gamma <= gamma1, ConvergenceError if the pressure
-    iteration fails (it names the (f, gamma) where it stopped).
+    ParameterError for f outside [1e-100, 1) or gamma outside (gamma1, 1e50], InputError for
+    inputs that are each in range but together give a state beyond double precision,
+    ConvergenceError if the pressure iteration fails (each names the (f, gamma) where it stopped).
     """
     f, gamma, eps, k = _inputs(params, f, gamma, eps)
     P = cl.saturation_pressure(eps, k) * np.exp(_log_ratio(f, gamma, eps, k))

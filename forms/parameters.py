@@ -23,12 +23,16 @@ __all__ = [
     "check_filling_fraction",
     "GRAVITY",
     "ALLOWED_RANGES",
+    "LARGEST_GAMMA",
     "EXPERIMENTS",
 ]
 
 GRAVITY = 9.80665  # m/s^2
 # Magnitudes beyond these make the state over- or underflow in double precision.
 _SMALLEST, _LARGEST = 1e-100, 1e100
+# Gamma is squared and cubed on the way (E_g ~ Gamma^2, the collision rates ~ T^(3/2)): states
+# stay finite to Gamma ~ 1e60 and overflow by 1e80; the bound keeps a margin for the other constants.
+LARGEST_GAMMA = 1e50
 
 
 class ParameterError(InputError):
@@ -111,7 +115,7 @@ class ModelParameters:
 # name: (test, allowed range); the range texts are also the command line's help.
 _CHECKS = {
     "gamma1": (lambda p: p.gamma1 >= 0, "gamma1 >= 0"),
-    "gamma": (lambda p: p.gamma > p.gamma1, "gamma > gamma1 = {gamma1:g}"),
+    "gamma": (lambda p: p.gamma1 < p.gamma <= LARGEST_GAMMA, "gamma1 = {gamma1!r} < gamma <= %g" % LARGEST_GAMMA),
     "bbar": (lambda p: p.bbar > 0, "bbar > 0"),
     "delta0": (lambda p: p.delta0 > 0, "delta0 > 0"),
     "R": (lambda p: p.R >= 0, "R >= 0"),
@@ -121,14 +125,15 @@ _CHECKS = {
     "sigma": (lambda p: p.sigma > 0, "sigma > 0"),
     "mu0": (lambda p: p.mu0 >= 0, "mu0 >= 0"),
 }
-ALLOWED_RANGES = {name: allowed.replace(" = {gamma1:g}", "") for name, (_, allowed) in _CHECKS.items()}
-ALLOWED_RANGES["f"] = "0 < f < 1"
+ALLOWED_RANGES = {name: allowed.replace(" = {gamma1!r}", "") for name, (_, allowed) in _CHECKS.items()}
+# Below 1e-100 the dilute gas's pressure (~ f^3) leaves double precision.
+ALLOWED_RANGES["f"] = "%g <= f < 1" % _SMALLEST
 
 
 def check_filling_fraction(f) -> None:
-    """Raise ParameterError unless every f satisfies 0 < f < 1."""
+    """Raise ParameterError unless every f satisfies 1e-100 <= f < 1."""
     values = np.asarray(f, dtype=float)
-    bad = ~((values > 0) & (values < 1))
+    bad = ~((values >= _SMALLEST) & (values < 1))
     if bad.any():
         raise ParameterError("f", float(values[bad].flat[0]), ALLOWED_RANGES["f"])
 

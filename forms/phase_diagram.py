@@ -92,10 +92,15 @@ class PhaseDiagram:
             "f_c": self.f_c,
             "binodal": _curve(self.binodal),
             "spinodal": {"gamma": self.gamma, "f": self.spinodal_f, "p": self.spinodal_p},
-            "variants": {name: {"params": params.as_dict(), "binodal": _curve(curve)}
+            "variants": {name: {"params": _model(params), "binodal": _curve(curve)}
                          for name, (params, curve) in self.variants.items()},
-            "params": self.params.as_dict(),
+            "params": _model(self.params),
         }
+
+
+def _model(params: ModelParameters) -> dict:
+    # The diagram spans Gamma: the model's own gamma does not enter it and is not reported.
+    return {key: value for key, value in params.as_dict().items() if key != "gamma"}
 
 
 def _curve(b: Binodal) -> dict:

@@ -81,7 +81,7 @@ def test_coexistence_only_between_gamma1_and_gamma_c():
     result = binodal(params, [0.6 + 1e-9, 0.9, gamma_c - 1e-6, gamma_c + 1e-9, 1.3, 3.0])
     assert result.exists.tolist() == [True, True, True, False, False, False]
     assert np.all(np.isnan(result.P[3:])) and np.all(np.isfinite(result.P[:3]))
-    with pytest.raises(ParameterError, match="gamma > gamma1"):
+    with pytest.raises(ParameterError, match="gamma1 = 0.6 < gamma"):
         binodal(params, 0.6)
 
 

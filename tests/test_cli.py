@@ -124,24 +124,109 @@ def test_phase_diagram_bad_input(args, option):
 def test_single_dash_arguments_go_to_petsc_and_misspelt_options_are_errors(capsys):
     from petsc4py import PETSc
 
+    from bifurcation import cli
+
+    options = cli._PetscOptions(cli.petsc_options(["-bif_cli_test_ksp_type", "gmres", "-bif_cli_test_flag"]))
+    database = PETSc.Options()
+    assert database.getString("bif_cli_test_ksp_type") == "gmres"
+    assert options.unused() == ["bif_cli_test_flag"]  # reading an option marks it used
+    assert database.hasName("bif_cli_test_flag") and options.unused() == []
+    options.clear()
+    assert not database.hasName("bif_cli_test_ksp_type")
+    assert cli.main(["homogeneous", "--gama", "0.9"]) == 2
+    assert "unrecognized argument: --gama" in capsys.readouterr().err
+
+
+def test_petsc_options_bad_values_misspellings_and_the_0d_commands():
+    branch = ("homogeneous-branch", "--max-steps", "1", "--quiet")
+    bad = granular_bif(*branch, "-bif_corrector_ksp_type", "nonsense")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    (line,) = bad.stderr.strip().splitlines()
+    assert "-bif_corrector_ksp_type nonsense" in line and "KSP type" in line
+    misspelt = granular_bif(*branch, "-bif_corrector_ksp_type", "gmres", "-bif_corector_ksp_type", "gmres", "-foo")
+    assert misspelt.returncode == 0, misspelt.stderr
+    warned = misspelt.stderr.strip().splitlines()
+    assert len(warned) == 2 and "-bif_corector_ksp_type" in warned[0] and "-foo" in warned[1]
+    assert all("not used" in line for line in warned)  # -bif_corrector_ksp_type was used: no line
+    for command in ("homogeneous", "spinodal", "binodal", "phase-diagram"):
+        run = granular_bif(command, "-bif_corrector_ksp_type", "gmres")
+        assert run.returncode == 2 and run.stdout == ""
+        (line,) = run.stderr.strip().splitlines()
+        assert "no effect on " + command in line and "homogeneous-branch" in line
+
+
+def test_an_os_error_is_not_blamed_on_out(monkeypatch, capsys):
+    import forms.homogeneous
     from bifurcation.cli import main
 
-    options = PETSc.Options()
-    try:
-        assert main(["homogeneous", "--quiet", "-bif_cli_test_ksp_type", "gmres", "-bif_cli_test_flag"]) == 0
-        assert options.getString("bif_cli_test_ksp_type") == "gmres" and options.hasName("bif_cli_test_flag")
-    finally:
-        options.delValue("bif_cli_test_ksp_type")
-        options.delValue("bif_cli_test_flag")
-    capsys.readouterr()
-    assert main(["homogeneous", "--gama", "0.9"]) == 2
-    assert "unrecognized argument: --gama" in capsys.readouterr().err
+    def timed_out(*args, **kwargs):  # FFCx's message, for a cache file that is gone by now
+        raise TimeoutError("JIT compilation timed out, probably due to a failed previous compile.\n"
+                           "        Try cleaning cache (e.g. remove /nonexistent/libffcx_forms_x.c) or increase timeout parameter.")
+
+    monkeypatch.setattr(forms.homogeneous, "homogeneous_state", timed_out)
+    assert main(["homogeneous"]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "--out" not in line and "JIT compilation timed out" in line
+
+    def missing(*args, **kwargs):
+        raise FileNotFoundError(2, "No such file or directory", "/nonexistent/table.dat")
+
+    monkeypatch.setattr(forms.homogeneous, "homogeneous_state", missing)
+    assert main(["homogeneous"]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "--out" not in line and "/nonexistent/table.dat" in line
+
+
+def test_module_entry_point_from_a_source_tree_without_installation():
+    # Debian's interpreter, no venv, no PYTHONPATH: only the checkout in the working directory.
+    env = {key: value for key, value in run_env().items() if key not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    run = subprocess.run(["/usr/bin/python3", "-m", "bifurcation", "--help"], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert run.returncode == 0, run.stderr
+    listed = {line.split()[0] for line in run.stdout.splitlines() if line.startswith("    ")}
+    assert {"homogeneous", "spinodal", "binodal", "phase-diagram", "homogeneous-branch"} <= listed
+
+
+def test_help_shows_the_presets_defaults_and_what_out_writes():
+    binodal = granular_bif("binodal", "--help").stdout
+    assert "fig1 0.4335, fig2 0.9736, fig3 0.9736" in " ".join(binodal.split())  # --bbar
+    assert "also write binodal.json to DIR" in " ".join(binodal.split())
+    diagram = " ".join(granular_bif("phase-diagram", "--help").stdout.split())
+    assert "phase-diagram.json, phase-diagram.png, phase-diagram.pdf" in diagram
+    assert "--gamma X" not in diagram and "--gamma1 X" in diagram
+
+
+def test_phase_diagram_takes_no_gamma_and_needs_no_valid_one():
+    run = granular_bif("phase-diagram", "--gamma", "0.9")
+    assert run.returncode == 2 and "--gamma" in run.stderr
+    # --gamma1 above the preset's Gamma (0.9) is fine: the diagram spans Gamma itself.
+    run = granular_bif("phase-diagram", "--gamma1", "1.0", "--points", "3", "--json")
+    assert run.returncode == 0, run.stderr
+    assert "gamma" not in json.loads(run.stdout)["params"]
+
+
+def test_a_preset_value_is_named_as_the_presets():
+    run = granular_bif("homogeneous", "--gamma1", "1.0")
+    assert run.returncode == 2
+    (line,) = run.stderr.strip().splitlines()
+    assert "--gamma1 1.0" in line and "preset fig3" in line and "--gamma too" in line
+
+
+def test_inputs_are_printed_with_all_their_digits():
+    run = granular_bif("homogeneous", "--f", "0.9999999999")
+    assert "at f = 0.9999999999," in run.stdout
+    run = granular_bif("spinodal", "--gamma", "0.9000000001")
+    assert "Gamma = 0.9000000001 " in run.stdout
 
 
 @pytest.mark.parametrize("args, status, words", [
     (["homogeneous", "--bbar", "1e300"], 2, "--bbar"),
     (["homogeneous", "--mu0", "0.1"], 2, "--gradient-flux"),
-    (["homogeneous", "--f", "1e-300"], 3, "f = 1e-300"),  # valid, but beyond double precision
+    (["homogeneous", "--f", "1e-300"], 2, "--f 1e-300"),  # beyond double precision
+    (["homogeneous", "--f", "1e-101"], 2, "1e-100 <= f"),
+    (["homogeneous", "--gamma", "1e99"], 2, "--gamma"),
+    (["binodal", "--gamma", "1e99"], 2, "--gamma"),
+    (["homogeneous", "--f", "1e-100", "--bbar", "1e90"], 2, "beyond double precision"),  # each in range
     (["homogeneous-branch", "--step", "1e-9"], 2, "--step"),
 ])
 def test_extreme_inputs_end_in_one_line(args, status, words):

@@ -113,13 +113,13 @@ def test_broadcasting_and_scalars():
 
 @pytest.mark.parametrize("f", [0.0, 1.0, 1.2, -0.1, np.nan])
 def test_filling_fraction_out_of_range(f):
-    with pytest.raises(ParameterError, match=r"0 < f < 1") as raised:
+    with pytest.raises(ParameterError, match=r"1e-100 <= f < 1") as raised:
         homogeneous_state(preset("fig3"), [0.5, f])
     assert raised.value.name == "f"
 
 
 def test_gamma_at_threshold():
-    with pytest.raises(ParameterError, match=r"gamma > gamma1 = 0.6") as raised:
+    with pytest.raises(ParameterError, match=r"gamma1 = 0.6 < gamma <= 1e\+50") as raised:
         homogeneous_state(preset("fig3"), 0.5, [0.9, 0.6])
     assert raised.value.name == "gamma"
 

@@ -34,7 +34,7 @@ def test_invalid_parameter_is_named_with_its_range(name, value):
 
 
 def test_gamma_range_quotes_the_threshold_in_force():
-    with pytest.raises(ParameterError, match=r"gamma > gamma1 = 0.7"):
+    with pytest.raises(ParameterError, match=r"gamma1 = 0.7 < gamma"):
         preset("fig2", gamma1=0.7, gamma=0.65)
 
 
