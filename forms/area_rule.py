@@ -31,7 +31,7 @@ import numpy as np
 from bifurcation.errors import ConvergenceError
 from bifurcation.roots import bracketed_roots
 from forms import closures as cl
-from forms.homogeneous import DILUTE_LN_EPS, Spinodal, homogeneous_state, spinodal
+from forms.homogeneous import DILUTE_LN_EPS, Spinodal, homogeneous_pressure, spinodal
 from forms.parameters import ModelParameters
 
 __all__ = ["AreaRuleSettings", "Binodal", "tanh_sinh", "area", "binodal"]
@@ -172,10 +172,11 @@ def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = Ar
     if exists.any():
         points = np.flatnonzero(exists)
         k_nodes = cl.Coefficients.from_parameters(params, gamma[points, None])
+        previous = np.full(points.size, -1.0)  # ln(P/P_sat) of each point's last gas: the next one's start
 
         def relative_area(ln_eps, active):
             eps = np.exp(ln_eps)
-            pressure = homogeneous_state(params, gamma=gamma[points[active]], eps=eps).p
+            pressure, previous[active] = homogeneous_pressure(params, gamma[points[active]], eps, previous[active])
             W, parts, _ = _area_and_slope(eps, pressure, k_nodes.at(active), settings.level)
             return W / parts
 
@@ -185,7 +186,7 @@ def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = Ar
         hi = np.minimum(lo + np.log(4.0), DILUTE_LN_EPS)
         hi = np.where(relative_area(hi, np.arange(points.size)) < 0, hi, DILUTE_LN_EPS)
         start = bracketed_roots(relative_area, lo, hi, xtol=settings.bracket_tolerance)
-        start_P = homogeneous_state(params, gamma=gamma[points], eps=np.exp(start)).p
+        start_P, _ = homogeneous_pressure(params, gamma[points], np.exp(start), previous)
         ln_eps, ln_P, newton_error, iterations = _newton(params, gamma[points], start, np.log(start_P), settings)
         eps_gas[points], P[points] = np.exp(ln_eps), np.exp(ln_P)
         # Quadrature error: the first-order change of the answer under the rule one level coarser.

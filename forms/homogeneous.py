@@ -31,6 +31,7 @@ from forms.parameters import LARGEST_GAMMA, ModelParameters, ParameterError, che
 __all__ = [
     "HomogeneousState",
     "homogeneous_state",
+    "homogeneous_pressure",
     "pressure_slope",
     "negative_compressibility",
     "spinodal",
@@ -208,6 +209,16 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
         _fail(np.flatnonzero(unresolved.ravel()), f.ravel(), gamma.ravel(),
               f"residual of Eqs. (4)-(5) above {_RESIDUAL_LIMIT:g}")
     return HomogeneousState(f, gamma, P, T, E_v, T_v, res_vertical, res_horizontal)
+
+
+def homogeneous_pressure(params: ModelParameters, gamma, eps, guess=None) -> tuple[np.ndarray, np.ndarray]:
+    """(P, x = ln(P/P_sat)) of the homogeneous states at flat arrays gamma and eps = 1/f - 1,
+    Newton starting from guess (x of nearby states) where given. For searches that call it at
+    many nearby points: no residual check on the way, which the search's own result carries."""
+    gamma, eps = np.broadcast_arrays(np.asarray(gamma, dtype=float), np.asarray(eps, dtype=float))
+    k = cl.Coefficients.from_parameters(params, gamma)
+    log_ratio = _solve_log_ratio(eps, k, 1.0 / (1.0 + eps), gamma, guess)
+    return cl.saturation_pressure(eps, k) * np.exp(log_ratio), log_ratio
 
 
 def _log_slope(eps, log_ratio, k):

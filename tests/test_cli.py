@@ -187,6 +187,14 @@ def test_module_entry_point_from_a_source_tree_without_installation():
     assert {"homogeneous", "spinodal", "binodal", "phase-diagram", "homogeneous-branch"} <= listed
 
 
+def test_installed_entry_points_list_the_same_commands(monkeypatch):
+    from bifurcation import cli
+
+    from_tree = [command.name for command in cli.load_commands()]
+    monkeypatch.setattr(cli, "_source_tree_targets", lambda: [])  # as in an installation elsewhere
+    assert [command.name for command in cli.load_commands()] == from_tree
+
+
 def test_help_shows_the_presets_defaults_and_what_out_writes():
     binodal = granular_bif("binodal", "--help").stdout
     assert "fig1 0.4335, fig2 0.9736, fig3 0.9736" in " ".join(binodal.split())  # --bbar
@@ -251,3 +259,13 @@ def test_phase_diagram_without_any_coexistence():
     assert run.returncode == 0, run.stderr
     data = json.loads(run.stdout)
     assert data["critical"] is None and data["f_c"] is None and data["binodal"]["gamma"] == []
+
+
+def test_the_0d_commands_do_not_load_mpi_petsc_or_dolfinx():
+    # Importing mpi4py.MPI alone took half of a 0.5 s `binodal` process; outside mpirun a process is rank 0.
+    env = {key: value for key, value in run_env().items()
+           if key not in ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK")}
+    code = ("import sys; from bifurcation.cli import main; status = main(['binodal', '--gamma', '0.9', '--json']); "
+            "print(sorted(m for m in ('mpi4py', 'petsc4py', 'dolfinx', 'matplotlib') if m in sys.modules), status)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert run.stdout.strip().splitlines()[-1] == "[] 0", run.stderr
