@@ -5,12 +5,14 @@ import argparse
 import logging
 from pathlib import Path
 
+import numpy as np
+
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
 from forms.commands import add_model_options, model_from_args
 from forms.parameters import ALLOWED_RANGES, ParameterError
 
-__all__ = ["COMMANDS"]
+__all__ = ["COMMANDS", "figure"]
 
 log = logging.getLogger(__name__)
 STREAM = "homogeneous-branch.jsonl"
@@ -80,22 +82,37 @@ def _run(args: argparse.Namespace) -> Report:
     lines += [f"  {s['kind']}: f = {s['f']:.12g}, Gamma = {s['gamma']:.12g}, p = {s['p']:.12g}" for s in special]
     if not special:
         lines.append(f"  no spinodal between {name} = {start!r} and {reached:.12g}")
-    return Report("\n".join(lines), data, {"homogeneous-branch.png": lambda path: _plot(data, path)})
+    return Report("\n".join(lines), data,
+                  {"homogeneous-branch.png": lambda path: figure(data).savefig(path, format="png", dpi=120)})
 
 
-def _plot(data: dict, path: Path) -> None:
+def figure(data: dict):
+    """The branch (the command's JSON data) as a matplotlib Figure: p against the parameter,
+    stable solid and unstable dashed, the spinodal marked."""
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(6.0, 4.2), layout="constrained")
-    axes = figure.subplots()
-    x = [point[data["param"]] for point in data["points"]]
-    axes.plot(x, [point["p"] for point in data["points"]], "C0.-", ms=3, lw=1, label="homogeneous branch")
+    from forms.plotting import plot_by_stability
+
+    fig = Figure(figsize=(6.0, 4.2), layout="constrained")
+    axes = fig.subplots()
+    name = data["param"]
+    x = np.array([point[name] for point in data["points"]])
+    p = np.array([point["p"] for point in data["points"]])
+    if name == "f":
+        # Stability from the data: unstable where dp/df < 0 (negative compressibility), the sign
+        # of each step's dp/df standing for the point that starts it.
+        slope = np.diff(p) / np.diff(x)
+        plot_by_stability(axes, x, p, np.append(slope, slope[-1:]) > 0, "C0", "homogeneous branch", marker=".", ms=3, lw=1)
+    else:  # dp/df at fixed f is not part of a branch continued in Gamma
+        axes.plot(x, p, "C0.-", ms=3, lw=1, label="homogeneous branch (stability not computed along Gamma)")
     for s in data["special"]:
-        axes.plot([s[data["param"]]], [s["p"]], "kD", label=f"{s['kind']}: {data['param']} = {s[data['param']]:.6g}")
-    axes.set_xlabel({"f": r"filling fraction $f$", "gamma": r"$\Gamma$"}[data["param"]])
+        axes.plot([s[name]], [s["p"]], "kD", label=f"{s['kind']}: {name} = {s[name]:.6g}")
+    axes.set_xlabel({"f": r"filling fraction $f$", "gamma": r"$\Gamma$"}[name])
     axes.set_ylabel(r"pressure $p$")
+    fixed = rf"$\Gamma = {data['params']['gamma']!r}$" if name == "f" else rf"$f = {data['points'][0]['f']!r}$"
+    axes.set_title(f"homogeneous branch, preset {data['preset']}, {fixed}")
     axes.legend()
-    figure.savefig(path, format="png", dpi=120)
+    return fig
 
 
 COMMANDS = [Command("homogeneous-branch", "homogeneous branch continued in f or Gamma, spinodal located",

@@ -74,6 +74,7 @@ class PhaseDiagram:
     gamma: np.ndarray
     spinodal_f: np.ndarray
     spinodal_p: np.ndarray
+    spinodal_eps: np.ndarray
     binodal: Binodal
     variants: dict
 
@@ -91,7 +92,7 @@ class PhaseDiagram:
             "critical": {"gamma": crit.gamma, "f": crit.f, "p": crit.p, **formula} if np.isfinite(crit.gamma) else None,
             "f_c": self.f_c,
             "binodal": _curve(self.binodal),
-            "spinodal": {"gamma": self.gamma, "f": self.spinodal_f, "p": self.spinodal_p},
+            "spinodal": {"gamma": self.gamma, "f": self.spinodal_f, "p": self.spinodal_p, "eps": self.spinodal_eps},
             "variants": {name: {"params": _model(params), "binodal": _curve(curve)}
                          for name, (params, curve) in self.variants.items()},
             "params": _model(self.params),
@@ -132,7 +133,7 @@ def phase_diagram(params: ModelParameters, gamma_max: float | None = None, point
         shares_phi = variant.replace(gradient_flux=params.gradient_flux, mu0=params.mu0) == params
         curve = binodal(variant, gamma, settings, known_spinodal=spin if shares_phi else None)
         variants[name] = (variant, curve)
-    return PhaseDiagram(params, crit, gamma, spin.f, spin.p, main, variants)
+    return PhaseDiagram(params, crit, gamma, spin.f, spin.p, spin.eps, main, variants)
 
 
 def figure(data: dict):
@@ -155,28 +156,49 @@ def figure(data: dict):
         axes.text(0.5, gamma1 + 0.5, "uniform gas at every $\\Gamma > \\Gamma_1$:\nno coexistence", ha="center")
         return fig
     gamma_c = crit["gamma"]
-
-    def to_critical(curve):  # the curves end at the critical point (f = 1, Gamma_c)
-        return np.append(curve["f"], crit["f"]), np.append(curve["gamma"], gamma_c)
-
-    f_b, gamma_b = to_critical(data["binodal"])
-    axes.plot(f_b, gamma_b, "C0-", lw=1.8, label=rf"binodal, $R = {params['R']:g}$")
+    # Only computed points are drawn: the curves stop at their last Gamma (END_OFFSET below
+    # Gamma_c, or at --gamma-max), and the critical point is a marker of its own.
+    curves = [(rf"binodal, $R = {params['R']:g}$", "C0-", 1.8, data["binodal"])]
     styles = {"R = 0": "C0--", "with density-gradient flux": "C2-."}
     for name, variant in data["variants"].items():
-        axes.plot(*to_critical(variant["binodal"]), styles.get(name, "C4-"), lw=1.2, label=f"binodal, {name}")
+        if variant["params"] == params:  # e.g. --R 0: the variant is the model itself, drawn once
+            continue
+        curves.append((f"binodal, {name}", styles.get(name, "C4-"), 1.2, variant["binodal"]))
     spin = {key: np.asarray(value, dtype=float) for key, value in data["spinodal"].items()}
     exists = np.isfinite(spin["f"])
-    f_s, gamma_s = to_critical({"f": spin["f"][exists], "gamma": spin["gamma"][exists]})
-    axes.plot(f_s, gamma_s, "C3:", lw=1.8, label="spinodal (dp/df = 0)")
-    axes.fill_betweenx(gamma_s, f_s, 1.0, color="C3", alpha=0.10, lw=0)
-    axes.fill_betweenx(gamma_b, f_b, np.interp(gamma_b, gamma_s, f_s), color="C0", alpha=0.10, lw=0)
+    spin = {key: value[exists] for key, value in spin.items()}
+    for label, style, width, curve in curves:
+        axes.plot(curve["f"], curve["gamma"], style, lw=width, label=label)
+    axes.plot(spin["f"], spin["gamma"], "C3:", lw=1.8, label="spinodal (dp/df = 0)")
+    f_b, gamma_b = np.asarray(data["binodal"]["f"]), np.asarray(data["binodal"]["gamma"])
+    axes.fill_betweenx(spin["gamma"], spin["f"], 1.0, color="C3", alpha=0.10, lw=0)
+    axes.fill_betweenx(gamma_b, f_b, np.interp(gamma_b, spin["gamma"], spin["f"]), color="C0", alpha=0.10, lw=0)
     axes.plot([crit["f"]], [gamma_c], "ko", ms=5, label=rf"critical point, $\Gamma_c = {gamma_c:.4f}$")
     span = gamma_c - gamma1
-    axes.text(0.12, gamma1 + 0.75 * span, "uniform gas", fontsize=10)
+    axes.text(0.5, gamma1 + 0.95 * span, "uniform gas", fontsize=10, ha="center")
     mid = gamma1 + 0.35 * span
-    axes.text(np.interp(mid, gamma_b, f_b) + 0.02, mid, "coexistence\n(metastable gas)", fontsize=8, color="C0", va="center")
+    if gamma_b[-1] > mid:
+        axes.text(np.interp(mid, gamma_b, f_b) + 0.02, mid, "coexistence\n(metastable gas)", fontsize=8, color="C0", va="center")
     low = gamma1 + 0.12 * span
-    axes.text(0.5 * (np.interp(low, gamma_s, f_s) + 1.0), low, "unstable", fontsize=8, color="C3", ha="center", va="center")
+    if spin["gamma"][-1] > low:
+        axes.text(0.5 * (np.interp(low, spin["gamma"], spin["f"]) + 1.0), low, "unstable", fontsize=8, color="C3",
+                  ha="center", va="center")
     axes.set_ylim(0.9 * gamma1, max(gamma_c + 0.15 * span, gamma1 + 0.1))
     axes.legend(loc="upper left", fontsize=8)
+    _critical_inset(axes, curves, spin, gamma_c)
     return fig
+
+
+def _critical_inset(axes, curves, spin, gamma_c) -> None:
+    """Near Gamma_c the curves run along f = 1 in the main axes; the inset spreads them out
+    with zeta - 1 = 1/f - 1 (about 1 - f there) on a log axis, down to 1e-300."""
+    inset = axes.inset_axes([0.08, 0.36, 0.36, 0.30])  # where the gas is uniform, away from the curves
+    for _, style, width, curve in curves:
+        inset.plot(curve["eps_gas"], curve["gamma"], style, lw=width)
+    inset.plot(spin["eps"], spin["gamma"], "C3:", lw=1.8)
+    inset.axhline(gamma_c, color="k", lw=0.6)
+    inset.set_xscale("log")
+    inset.set_xlabel(r"$1/f - 1$", fontsize=7, labelpad=1)
+    inset.set_ylabel(r"$\Gamma$", fontsize=7, labelpad=1)
+    inset.tick_params(labelsize=6)
+    inset.set_title(r"near $\Gamma_c$ (black line)", fontsize=7, pad=2)

@@ -25,6 +25,7 @@ from forms import closures as cl
 from forms.homogeneous import balance_residuals, homogeneous_state, negative_compressibility, pressure_slope
 from forms.homogeneous_branch import homogeneous_problem, spinodal_test
 from forms.parameters import preset
+from forms.plotting import plot_by_stability
 from studies._common import run_study
 
 GAMMA = 0.9
@@ -75,7 +76,8 @@ def plot(data: dict):
     figure = Figure(figsize=(6.4, 5.6), layout="constrained")
     top, bottom = figure.subplots(2, 1, sharex=True, height_ratios=[3, 1.4])
     f, p, slope = (np.asarray(data[key]) for key in ("f", "p", "dp_df"))
-    top.plot(f, p, "C0", label=r"homogeneous $p(f)$")
+    # Stability from the data: the homogeneous gas is unstable where its compressibility is negative.
+    plot_by_stability(top, f, p, slope > 0, "C0", r"homogeneous $p(f)$")
     for axes in (top, bottom):
         for interval in data["negative_compressibility"]:
             axes.axvspan(interval["f_start"], interval["f_stop"], color="C3", alpha=0.12, lw=0)
@@ -94,7 +96,7 @@ def plot(data: dict):
     bottom.axhline(0, color="0.5", lw=0.8)
     # dp/df plunges as f -> 1; the axis shows the body of the curve and its sign change.
     bottom.set_ylim(-2.5 * slope.max(), 1.5 * slope.max())
-    bottom.text(0.99, -2.3 * slope.max(), rf"$\min dp/df = {slope.min():.3g}$", ha="right", va="bottom", fontsize=8)
+    bottom.text(0.02, -2.3 * slope.max(), rf"minimum of $dp/df$: ${slope.min():.3g}$", ha="left", va="bottom", fontsize=8)
     bottom.set_ylabel(r"$dp/df$")
     bottom.set_xlabel(r"filling fraction $f = \langle n\rangle/n_c$")
     bottom.set_xlim(0, 1)
