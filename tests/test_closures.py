@@ -76,7 +76,7 @@ def test_closures_are_exact_down_to_close_packing(eps, gradient_flux, gamma):
 
 
 def test_source_sign_near_close_packing_is_the_papers_asymptotics():
-    # With delta > 1, Phi ~ (R + c) T^(3/2)/lambda ~ eps^(1/2) and F ~ eps^(-1/2) as eps -> 0 (model.md).
+    # With delta > 1, Phi ~ (R + c) T^(3/2)/lambda ~ eps^(1/2) and F ~ eps^(-1/2) as eps -> 0 (docs/theory.md).
     params = preset("fig3", gamma=0.9)
     k = cl.Coefficients.from_parameters(params)
     eps = np.array([1e-20, 1e-40, 1e-60])
