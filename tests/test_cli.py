@@ -110,8 +110,9 @@ def test_spinodal_and_binodal_json_and_their_absence_above_the_critical_point():
     assert {"gamma", "P", "f_gas", "f_dense"} <= set(coexist)
     assert coexist["f_gas"] < spin["f"] and coexist["f_dense"] == 1.0 and coexist["P"] < spin["p"]
     for command, key in (("spinodal", "f"), ("binodal", "P")):
-        above = granular_bif(command, "--gamma", "1.2", "--json")
-        assert above.returncode == 0 and json.loads(above.stdout)[key] is None
+        for gamma in ("1.2", "1e50"):  # 1e50: the largest Gamma allowed, far above the critical point
+            above = granular_bif(command, "--gamma", gamma, "--json")
+            assert above.returncode == 0 and json.loads(above.stdout)[key] is None, above.stderr
 
 
 @pytest.mark.parametrize("args, option", [(["--points", "2"], "--points"), (["--points", "x"], "--points"),

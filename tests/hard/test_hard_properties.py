@@ -1,0 +1,123 @@
+"""A wide box of parameters, by property-based testing (hypothesis, derandomized so that every
+run tries the same cases): every homogeneous, spinodal and binodal call returns an answer that
+meets its tolerance, checked independently, or raises the documented error (InputError for
+inputs beyond double precision, ConvergenceError for a solver that stops). Never NaN where an
+answer is claimed, never a silent wrong answer.
+
+Each example records its outcome with hypothesis.event(); `pytest --hypothesis-show-statistics
+tests/hard` lists how many examples got which. Most InputErrors of the box are not beyond
+double precision but an overflow in forms/closures.py at large delta, which
+test_hard_0d.py::test_dilute_gas_with_a_large_delta pins down (an expected failure until it is fixed).
+"""
+import warnings
+
+import mpmath as mp
+import numpy as np
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import event, given, settings, strategies as st  # noqa: E402
+
+from bifurcation.errors import ConvergenceError, InputError  # noqa: E402
+from forms.area_rule import binodal  # noqa: E402
+from forms.homogeneous import homogeneous_state, spinodal  # noqa: E402
+from forms.parameters import ModelParameters  # noqa: E402
+from reference import PaperModel, relative_residual  # noqa: E402
+
+BOUNDED = settings(max_examples=150, deadline=None, derandomize=True, database=None, print_blob=False)
+
+
+def log_uniform(lo, hi):
+    return st.floats(np.log10(lo), np.log10(hi)).map(lambda exponent: float(10.0**exponent))
+
+
+# The box: every constant over decades around the paper's values, Gamma from a billionth above
+# Gamma_1 to a thousand times it, f from a dilute 1e-6 to 1e-12 short of close packing.
+MODELS = st.builds(
+    lambda gamma1, above, **constants: ModelParameters(gamma1=gamma1, gamma=gamma1 + above * max(gamma1, 1.0), **constants),
+    gamma1=st.one_of(st.just(0.0), log_uniform(1e-3, 10.0)),
+    above=log_uniform(1e-9, 1e3),
+    bbar=log_uniform(1e-3, 1e3),
+    delta0=log_uniform(1e-2, 1e2),
+    R=st.one_of(st.just(0.0), log_uniform(1e-4, 10.0)),
+    alpha=st.floats(0.05, 0.99),
+    c=log_uniform(1e-2, 1e2),
+    a1=st.one_of(st.just(0.0), log_uniform(1e-3, 10.0)),
+    sigma=log_uniform(1e-2, 1e2),
+    gradient_flux=st.booleans(),
+)
+EPS = log_uniform(1e-12, 1e6)  # zeta - 1 = 1/f - 1
+
+
+def _documented(error: Exception) -> str:
+    event(type(error).__name__)
+    assert "gamma = " in str(error) or "point" in str(error) or "bracket" in str(error), str(error)
+    return type(error).__name__
+
+
+@BOUNDED
+@given(params=MODELS, eps=EPS)
+def test_homogeneous_state_meets_its_tolerance_or_says_why(params, eps):
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            state = homogeneous_state(params, eps=eps)
+    except (InputError, ConvergenceError) as error:
+        _documented(error)
+        return
+    values = [state.p, state.T_h, state.E_v, state.T_v, state.residual]
+    assert all(np.isfinite(v[()]) for v in values) and state.p[()] > 0
+    assert state.residual[()] <= 1e-10
+    with mp.workdps(60):  # the paper's equations, term by term, at the returned state
+        model, zeta = PaperModel(params), 1 + mp.mpf(eps)
+        T, E = mp.mpf(float(state.T_h)), mp.mpf(float(state.E_v))
+        independent = max(relative_residual(model.eq4_terms(zeta, T, E)), relative_residual(model.eq5_terms(zeta, T, E)))
+    assert float(independent) < 1e-9
+    event("state within tolerance")
+
+
+@BOUNDED
+@given(params=MODELS)
+def test_spinodal_is_a_pressure_maximum_or_absent(params):
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            result = spinodal(params)
+            if result.exists[0]:
+                eps = result.eps[0]
+                around = homogeneous_state(params, eps=eps * np.array([0.98, 1.0, 1.02])).p
+    except (InputError, ConvergenceError) as error:
+        _documented(error)
+        return
+    if not result.exists[0]:
+        assert np.isnan(result.f[0]) and np.isnan(result.p[0])
+        event("no spinodal")
+        return
+    assert 0 < result.f[0] < 1 and np.isfinite(result.p[0])
+    assert around[1] == pytest.approx(result.p[0], rel=1e-12)
+    assert around[1] >= around[0] and around[1] >= around[2]  # a maximum of p_hom
+    event("spinodal: a maximum of p")
+
+
+@BOUNDED
+@given(params=MODELS)
+def test_binodal_gas_is_a_homogeneous_state_at_the_coexistence_pressure(params):
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            result = binodal(params)
+            if result.exists[0]:
+                gas = homogeneous_state(params, eps=result.eps_gas[0])
+                spin = spinodal(params)
+    except (InputError, ConvergenceError) as error:
+        _documented(error)
+        return
+    if not result.exists[0]:
+        assert np.isnan(result.P[0]) and np.isnan(result.f_gas[0])
+        event("no coexistence")
+        return
+    assert np.all(np.isfinite([result.P[0], result.f_gas[0], result.eps_gas[0], result.error[0]]))
+    assert gas.p[()] == pytest.approx(result.P[0], rel=1e-8)  # Phi(zeta_g; P*) = 0
+    assert result.area_residual[0] < 1e-7  # the area rule, Eq. (8)
+    assert result.f_gas[0] < spin.f[0]  # the gas lies on the dilute side of the spinodal
+    event("coexistence within tolerance")
