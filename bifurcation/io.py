@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -56,6 +55,8 @@ def dumps(data, indent: int | None = None) -> str:
 
 def write_atomic(path: Path | str, write: Callable[[Path], None]) -> Path:
     """Call write(temporary path) and move the result onto path, so readers never see half a file."""
+    import tempfile  # here, not at the top: it costs the 0D commands 4 ms when they write nothing
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
