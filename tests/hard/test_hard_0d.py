@@ -66,7 +66,7 @@ def _check_binodal(params, gamma, area_tolerance=1e-8):
     assert float(gas.p[0]) == pytest.approx(float(b.P[0]), rel=1e-9)
     assert reference_source(params, gamma, b.eps_gas[0], b.P[0]) < 1e-9
     assert b.area_residual[0] < area_tolerance
-    assert b.f_gas[0] < spinodal(params, gamma).f[0]
+    assert b.eps_gas[0] > spinodal(params, gamma).eps[0]  # the gas is on the dilute side of the spinodal
     return b
 
 

@@ -49,21 +49,24 @@ MODELS = st.builds(
 EPS = log_uniform(1e-12, 1e6)  # zeta - 1 = 1/f - 1
 
 
-def _documented(error: Exception) -> str:
-    event(type(error).__name__)
-    assert "gamma = " in str(error) or "point" in str(error) or "bracket" in str(error), str(error)
-    return type(error).__name__
+def _attempt(compute):
+    """compute() with the solvers' intermediate overflow warnings off, or None after recording
+    which documented error it raised (its message names where it stopped)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return compute()
+    except (InputError, ConvergenceError) as error:
+        assert "gamma = " in str(error) or "point" in str(error) or "bracket" in str(error), str(error)
+        event(type(error).__name__)
+        return None
 
 
 @BOUNDED
 @given(params=MODELS, eps=EPS)
 def test_homogeneous_state_meets_its_tolerance_or_says_why(params, eps):
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            state = homogeneous_state(params, eps=eps)
-    except (InputError, ConvergenceError) as error:
-        _documented(error)
+    state = _attempt(lambda: homogeneous_state(params, eps=eps))
+    if state is None:
         return
     values = [state.p, state.T_h, state.E_v, state.T_v, state.residual]
     assert all(np.isfinite(v[()]) for v in values) and state.p[()] > 0
@@ -76,42 +79,45 @@ def test_homogeneous_state_meets_its_tolerance_or_says_why(params, eps):
     event("state within tolerance")
 
 
+def _spinodal_and_neighbours(params):
+    result = spinodal(params)
+    around = homogeneous_state(params, eps=result.eps[0] * np.array([0.98, 1.0, 1.02])).p if result.exists[0] else None
+    return result, around
+
+
 @BOUNDED
 @given(params=MODELS)
 def test_spinodal_is_a_pressure_maximum_or_absent(params):
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            result = spinodal(params)
-            if result.exists[0]:
-                eps = result.eps[0]
-                around = homogeneous_state(params, eps=eps * np.array([0.98, 1.0, 1.02])).p
-    except (InputError, ConvergenceError) as error:
-        _documented(error)
+    outcome = _attempt(lambda: _spinodal_and_neighbours(params))
+    if outcome is None:
         return
+    result, around = outcome
     if not result.exists[0]:
         assert np.isnan(result.f[0]) and np.isnan(result.p[0])
         event("no spinodal")
         return
-    assert 0 < result.f[0] < 1 and np.isfinite(result.p[0])
+    # f rounds to 1 where the spinodal is within 1e-16 of close packing (at Gamma_c): eps keeps it.
+    assert 0 < result.f[0] <= 1 and result.eps[0] > 0 and np.isfinite(result.p[0])
     assert around[1] == pytest.approx(result.p[0], rel=1e-12)
-    assert around[1] >= around[0] and around[1] >= around[2]  # a maximum of p_hom
+    # A maximum of p_hom (to round-off: at Gamma_c the maximum is flat up to close packing).
+    assert around[1] >= max(around[0], around[2]) * (1 - 1e-12)
     event("spinodal: a maximum of p")
+
+
+def _binodal_gas_and_spinodal(params):
+    result = binodal(params)
+    if not result.exists[0]:
+        return result, None, None
+    return result, homogeneous_state(params, eps=result.eps_gas[0]), spinodal(params)
 
 
 @BOUNDED
 @given(params=MODELS)
 def test_binodal_gas_is_a_homogeneous_state_at_the_coexistence_pressure(params):
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            result = binodal(params)
-            if result.exists[0]:
-                gas = homogeneous_state(params, eps=result.eps_gas[0])
-                spin = spinodal(params)
-    except (InputError, ConvergenceError) as error:
-        _documented(error)
+    outcome = _attempt(lambda: _binodal_gas_and_spinodal(params))
+    if outcome is None:
         return
+    result, gas, spin = outcome
     if not result.exists[0]:
         assert np.isnan(result.P[0]) and np.isnan(result.f_gas[0])
         event("no coexistence")
@@ -119,5 +125,5 @@ def test_binodal_gas_is_a_homogeneous_state_at_the_coexistence_pressure(params):
     assert np.all(np.isfinite([result.P[0], result.f_gas[0], result.eps_gas[0], result.error[0]]))
     assert gas.p[()] == pytest.approx(result.P[0], rel=1e-8)  # Phi(zeta_g; P*) = 0
     assert result.area_residual[0] < 1e-7  # the area rule, Eq. (8)
-    assert result.f_gas[0] < spin.f[0]  # the gas lies on the dilute side of the spinodal
+    assert result.eps_gas[0] > spin.eps[0]  # the gas lies on the dilute side of the spinodal (in eps: f may round to 1)
     event("coexistence within tolerance")
