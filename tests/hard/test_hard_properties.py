@@ -79,6 +79,23 @@ def test_homogeneous_state_meets_its_tolerance_or_says_why(params, eps):
     event("state within tolerance")
 
 
+def _answered(compute, absent: str):
+    """compute()'s outcome (a tuple led by a Spinodal or Binodal), or None when there is no answer
+    to check: a documented error, or the documented absence (every float field NaN where
+    exists is False), each recorded as an event."""
+    outcome = _attempt(compute)
+    if outcome is None:
+        return None
+    result = outcome[0]
+    if result.exists[0]:
+        return outcome
+    fields = {key: value[0] for key, value in vars(result).items()
+              if key != "gamma" and isinstance(value, np.ndarray) and value.dtype.kind == "f"}
+    assert all(np.isnan(value) for value in fields.values()), fields
+    event(absent)
+    return None
+
+
 def _spinodal_and_neighbours(params):
     result = spinodal(params)
     around = homogeneous_state(params, eps=result.eps[0] * np.array([0.98, 1.0, 1.02])).p if result.exists[0] else None
@@ -88,14 +105,10 @@ def _spinodal_and_neighbours(params):
 @BOUNDED
 @given(params=MODELS)
 def test_spinodal_is_a_pressure_maximum_or_absent(params):
-    outcome = _attempt(lambda: _spinodal_and_neighbours(params))
+    outcome = _answered(lambda: _spinodal_and_neighbours(params), "no spinodal")
     if outcome is None:
         return
     result, around = outcome
-    if not result.exists[0]:
-        assert np.isnan(result.f[0]) and np.isnan(result.p[0])
-        event("no spinodal")
-        return
     # f rounds to 1 where the spinodal is within 1e-16 of close packing (at Gamma_c): eps keeps it.
     assert 0 < result.f[0] <= 1 and result.eps[0] > 0 and np.isfinite(result.p[0])
     assert around[1] == pytest.approx(result.p[0], rel=1e-12)
@@ -114,14 +127,10 @@ def _binodal_gas_and_spinodal(params):
 @BOUNDED
 @given(params=MODELS)
 def test_binodal_gas_is_a_homogeneous_state_at_the_coexistence_pressure(params):
-    outcome = _attempt(lambda: _binodal_gas_and_spinodal(params))
+    outcome = _answered(lambda: _binodal_gas_and_spinodal(params), "no coexistence")
     if outcome is None:
         return
     result, gas, spin = outcome
-    if not result.exists[0]:
-        assert np.isnan(result.P[0]) and np.isnan(result.f_gas[0])
-        event("no coexistence")
-        return
     assert np.all(np.isfinite([result.P[0], result.f_gas[0], result.eps_gas[0], result.error[0]]))
     assert gas.p[()] == pytest.approx(result.P[0], rel=1e-8)  # Phi(zeta_g; P*) = 0
     assert result.area_residual[0] < 1e-7  # the area rule, Eq. (8)
