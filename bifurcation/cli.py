@@ -288,8 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # and residuals instead, and the user sees one line, not numpy's warnings.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            comm = io.world() if io.under_mpi_launcher() else None
-            report = jit.retrying(args.run, args, comm=comm)
+            report = jit.retrying(args.run, args)
         report.data.setdefault("timing", {})["total_s"] = time.perf_counter() - started
         if petsc is not None:
             for key in petsc.unused():

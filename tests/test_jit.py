@@ -50,17 +50,31 @@ def test_first_run_is_quiet_and_an_interrupted_entry_is_compiled_again(tmp_path)
     assert marks[0].exists()  # the entry is complete again
 
 
-def test_an_entry_written_to_recently_is_named_not_removed(tmp_path):
+def test_an_entry_written_to_recently_is_waited_for_once_then_named_not_removed(tmp_path):
     source = tmp_path / "libffcx_forms_0123.c"
     source.write_text("")
+    calls = []
 
     def compile_():
+        calls.append(source.exists())
         raise _timeout(source)
 
     with pytest.raises(EnvironmentFault) as error:
         jit.retrying(compile_)
     assert f"remove {source}" in str(error.value) and len(str(error.value).splitlines()) == 1
-    assert source.exists()
+    assert source.exists() and calls == [True, True]
+
+
+def test_the_other_ranks_of_a_collective_compilation_retry_with_the_root():
+    calls = []
+
+    def compile_():  # what dolfinx's MPI wrapper raises on the ranks that did not compile
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("Failed just-in-time compilation of form: Compilation failed on root node.")
+        return "compiled"
+
+    assert jit.retrying(compile_) == "compiled" and len(calls) == 2
 
 
 def test_a_stale_entry_is_removed_and_the_compilation_retried_once(tmp_path):
