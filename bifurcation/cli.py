@@ -46,14 +46,15 @@ class Report:
 @dataclass(frozen=True)
 class Command:
     """A subcommand. files: what --out writes besides NAME.json (the figures of its Report, and
-    anything the command streams); petsc: whether it reads PETSc's options database."""
+    anything the command streams); no_petsc: why PETSc options would have no effect on it
+    (empty: its solvers read PETSc's options database)."""
 
     name: str
     help: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], Report]
     files: tuple[str, ...] = ()
-    petsc: bool = True
+    no_petsc: str = ""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -180,20 +181,23 @@ class _PetscOptions:
             self.database.delValue(key)
 
 
+def _petsc_users(commands: Sequence[Command]) -> str:
+    return ", ".join(command.name for command in commands if not command.no_petsc) or "none yet"
+
+
 def _check_petsc_use(options: dict[str, str], command: str, commands: Sequence[Command]) -> None:
     # An error, not a warning: a user who tunes a solver that the command does not have would
     # otherwise believe that the result reflects the setting.
-    if options and not next(c for c in commands if c.name == command).petsc:
-        users = ", ".join(c.name for c in commands if c.petsc) or "none"
-        raise InputError(f"-{next(iter(options))}: PETSc options have no effect on {command}, which solves a 0D "
-                         f"problem with numpy (commands that use PETSc: {users})")
+    reason = next(c for c in commands if c.name == command).no_petsc
+    if options and reason:
+        raise InputError(f"-{next(iter(options))}: PETSc options have no effect on {command}: {reason} "
+                         f"(commands that use them: {_petsc_users(commands)})")
 
 
 def build_parser(commands: Sequence[Command]) -> argparse.ArgumentParser:
     parser = _Parser(prog=PROGRAM, description="Continuation and bifurcation of vibrated granular monolayers.",
                      epilog="Arguments with one dash, such as -bif_corrector_ksp_type gmres, go to PETSc's options "
-                            "database; they affect the commands that use PETSc: "
-                            + ", ".join(command.name for command in commands if command.petsc) + ".")
+                            f"database; commands whose solvers read them: {_petsc_users(commands)}.")
     subparsers = parser.add_subparsers(title="subcommands", dest="command", required=True, metavar="SUBCOMMAND")
     for command in commands:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)

@@ -116,4 +116,7 @@ def figure(data: dict):
 
 
 COMMANDS = [Command("homogeneous-branch", "homogeneous branch continued in f or Gamma, spinodal located",
-                    _arguments, _run, files=("homogeneous-branch.png", f"{STREAM} (streamed point by point)"))]
+                    _arguments, _run, files=("homogeneous-branch.png", f"{STREAM} (streamed point by point)"),
+                    # The engine solves systems of at most newton.DENSE_LIMIT unknowns on one rank
+                    # with LAPACK, and this problem lives on one cell on COMM_SELF (every rank solves it).
+                    no_petsc="its one-cell problem is solved densely with LAPACK, not by a PETSc KSP")]

@@ -196,11 +196,14 @@ def _phase_diagram(args: argparse.Namespace) -> Report:
 
 
 # The 0D commands solve with numpy alone: no PETSc options apply to them.
+NUMPY_ONLY = "it solves a 0D problem with numpy"
 COMMANDS = [
-    Command("homogeneous", "uniform steady state at one (f, Gamma)", _homogeneous_arguments, _homogeneous, petsc=False),
-    Command("spinodal", "bulk spinodal dp_hom/df = 0 at one Gamma", add_model_options, _spinodal, petsc=False),
+    Command("homogeneous", "uniform steady state at one (f, Gamma)", _homogeneous_arguments, _homogeneous,
+            no_petsc=NUMPY_ONLY),
+    Command("spinodal", "bulk spinodal dp_hom/df = 0 at one Gamma", add_model_options, _spinodal, no_petsc=NUMPY_ONLY),
     Command("binodal", "coexistence of cluster and gas by the area rule at one Gamma", add_model_options, _binodal,
-            petsc=False),
+            no_petsc=NUMPY_ONLY),
     Command("phase-diagram", "binodals, spinodal and critical point in the (f, Gamma) plane (paper Fig. 3)",
-            _phase_diagram_arguments, _phase_diagram, files=("phase-diagram.png", "phase-diagram.pdf"), petsc=False),
+            _phase_diagram_arguments, _phase_diagram, files=("phase-diagram.png", "phase-diagram.pdf"),
+            no_petsc=NUMPY_ONLY),
 ]

@@ -138,22 +138,46 @@ def test_single_dash_arguments_go_to_petsc_and_misspelt_options_are_errors(capsy
     assert "unrecognized argument: --gama" in capsys.readouterr().err
 
 
-def test_petsc_options_bad_values_misspellings_and_the_0d_commands():
-    branch = ("homogeneous-branch", "--max-steps", "1", "--quiet")
-    bad = granular_bif(*branch, "-bif_corrector_ksp_type", "nonsense")
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr
-    (line,) = bad.stderr.strip().splitlines()
-    assert "-bif_corrector_ksp_type nonsense" in line and "KSP type" in line
-    misspelt = granular_bif(*branch, "-bif_corrector_ksp_type", "gmres", "-bif_corector_ksp_type", "gmres", "-foo")
-    assert misspelt.returncode == 0, misspelt.stderr
-    warned = misspelt.stderr.strip().splitlines()
+def _ksp_probe():
+    """A command whose solver reads the corrector's options, as the spatial commands' will."""
+    from bifurcation.cli import Command, Report
+
+    def run(args):
+        from petsc4py import PETSc
+
+        ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        try:
+            ksp.setOptionsPrefix("bif_corrector_")
+            ksp.setFromOptions()
+        finally:
+            ksp.destroy()
+        return Report("done", {})
+
+    return Command("ksp-probe", "reads -bif_corrector_* options", lambda parser: None, run)
+
+
+def test_petsc_options_bad_values_and_misspellings(monkeypatch, capsys):
+    from bifurcation import cli
+
+    monkeypatch.setattr(cli, "load_commands", lambda: [_ksp_probe()])
+    assert cli.main(["ksp-probe", "-bif_corrector_ksp_type", "nonsense"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "-bif_corrector_ksp_type nonsense" in line and "KSP type" in line and "Traceback" not in line
+    assert cli.main(["ksp-probe", "--quiet", "-bif_corrector_ksp_type", "gmres", "-bif_corector_ksp_type", "gmres",
+                     "-foo"]) == 0
+    captured = capsys.readouterr()
+    warned = captured.err.strip().splitlines()
     assert len(warned) == 2 and "-bif_corector_ksp_type" in warned[0] and "-foo" in warned[1]
-    assert all("not used" in line for line in warned)  # -bif_corrector_ksp_type was used: no line
-    for command in ("homogeneous", "spinodal", "binodal", "phase-diagram"):
+    assert all("not used" in line for line in warned)  # -bif_corrector_ksp_type was read: no line
+    assert captured.out.strip() == "done"
+
+
+def test_commands_without_a_petsc_solver_refuse_petsc_options():
+    for command in ("homogeneous", "spinodal", "binodal", "phase-diagram", "homogeneous-branch"):
         run = granular_bif(command, "-bif_corrector_ksp_type", "gmres")
         assert run.returncode == 2 and run.stdout == ""
         (line,) = run.stderr.strip().splitlines()
-        assert "no effect on " + command in line and "homogeneous-branch" in line
+        assert "-bif_corrector_ksp_type" in line and "no effect on " + command in line
 
 
 def test_an_os_error_is_not_blamed_on_out(monkeypatch, capsys):
