@@ -13,7 +13,7 @@ from bifurcation import jit
 from bifurcation.errors import EnvironmentFault
 from conftest import run_env
 
-BRANCH = ["homogeneous-branch", "--max-steps", "1", "--quiet", "--json"]
+BRANCH = ["homogeneous-branch", "--max-steps", "1", "--json"]
 
 
 def _run(cache: Path, *args):
@@ -28,9 +28,10 @@ def _timeout(source: Path) -> TimeoutError:  # FFCx 0.5's message, verbatim but 
 
 
 def test_first_run_is_quiet_and_an_interrupted_entry_is_compiled_again(tmp_path):
-    first = _run(tmp_path, *BRANCH)
+    first = _run(tmp_path, *BRANCH)  # compiles every form: no "running build_ext", no gcc command lines
     assert first.returncode == 0, first.stderr
-    assert first.stderr == ""  # no "running build_ext", no gcc command lines
+    progress = first.stderr.strip().splitlines()
+    assert progress and all(line.startswith("granular-bif: homogeneous branch in f") for line in progress), progress
     # What a compilation killed between claiming its entry and finishing it leaves behind.
     marks = sorted((tmp_path / "fenics").glob("libffcx_forms_*.c.cached"))
     assert marks
@@ -39,7 +40,7 @@ def test_first_run_is_quiet_and_an_interrupted_entry_is_compiled_again(tmp_path)
     past = time.time() - 2 * jit.STALE_AFTER_S
     for path in source.parent.glob(source.stem + ".*"):
         os.utime(path, (past, past))
-    again = _run(tmp_path, *BRANCH)
+    again = _run(tmp_path, *BRANCH, "--quiet")  # compiles the entry again, quietly
     assert again.returncode == 0, again.stderr
     (line,) = again.stderr.strip().splitlines()  # one warning, saying what was done
     assert f"removed {source}" in line
