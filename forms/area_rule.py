@@ -29,9 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bifurcation.errors import ConvergenceError
-from bifurcation.roots import bracketed_roots
 from forms import closures as cl
-from forms.homogeneous import DILUTE_LN_EPS, Spinodal, homogeneous_pressure, spinodal
+from forms.homogeneous import DILUTE_LN_EPS, Spinodal, bracketed_in_gamma, homogeneous_pressure, spinodal
 from forms.parameters import ModelParameters
 
 __all__ = ["AreaRuleSettings", "Binodal", "tanh_sinh", "area", "binodal"]
@@ -185,7 +184,9 @@ def binodal(params: ModelParameters, gamma=None, settings: AreaRuleSettings = Ar
         lo = np.log(spin.eps[points])
         hi = np.minimum(lo + np.log(4.0), DILUTE_LN_EPS)
         hi = np.where(relative_area(hi, np.arange(points.size)) < 0, hi, DILUTE_LN_EPS)
-        start = bracketed_roots(relative_area, lo, hi, xtol=settings.bracket_tolerance)
+        start = bracketed_in_gamma(relative_area, lo, hi, settings.bracket_tolerance, gamma[points],
+                                   "binodal: the area changes sign nowhere between the spinodal and f = 1e-4 (the "
+                                   "coexisting gas is more dilute than f = 1e-4, or Gamma is at the critical point)")
         start_P, _ = homogeneous_pressure(params, gamma[points], np.exp(start), previous)
         ln_eps, ln_P, newton_error, iterations = _newton(params, gamma[points], start, np.log(start_P), settings)
         eps_gas[points], P[points] = np.exp(ln_eps), np.exp(ln_P)

@@ -19,6 +19,7 @@ f and Gamma by a bracketed Newton iteration in ln(-x), x = ln(P/P_sat) = ln(T/(t
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,7 @@ from forms import closures as cl
 from forms.parameters import LARGEST_GAMMA, ModelParameters, ParameterError, check_filling_fraction
 
 __all__ = [
+    "bracketed_in_gamma",
     "HomogeneousState",
     "homogeneous_state",
     "homogeneous_pressure",
@@ -259,6 +261,17 @@ class Spinodal:
     p: np.ndarray
 
 
+def bracketed_in_gamma(function, lo, hi, xtol: float, gamma: np.ndarray, what: str) -> np.ndarray:
+    """bracketed_roots over points at the values gamma; a failure names the Gamma where it happened
+    and what it means (what: e.g. "spinodal: ... has no sign change ...")."""
+    try:
+        return bracketed_roots(function, lo, hi, xtol=xtol)
+    except ConvergenceError as error:
+        point = re.search(r"\(point (\d+)\)", str(error))
+        where = f" at gamma = {gamma[int(point.group(1))]!r}" if point else ""
+        raise ConvergenceError(f"{what}{where} ({error})") from None
+
+
 DILUTE_LN_EPS = np.log(1e4)  # ln(zeta - 1) of the most dilute gas considered (f = 1e-4); dp/df > 0 there
 
 
@@ -306,7 +319,10 @@ def spinodal(params: ModelParameters, gamma=None, xtol: float = 1e-14) -> Spinod
     if exists.any():
         points = np.flatnonzero(exists)
         lo, hi = dense[points], np.full(points.size, DILUTE_LN_EPS)
-        result[points] = bracketed_roots(lambda x, active: log_slope_at(x, points[active]), lo, hi, xtol=xtol)
+        result[points] = bracketed_in_gamma(
+            lambda x, active: log_slope_at(x, points[active]), lo, hi, xtol, gamma[points],
+            "spinodal: d ln p/d ln(zeta - 1) changes sign nowhere between close packing and f = 1e-4 (p_hom peaks "
+            "more dilute than f = 1e-4, or Gamma is at the critical point)")
     eps = np.exp(result)
     p = np.full(gamma.size, np.nan)
     if exists.any():

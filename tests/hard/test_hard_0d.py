@@ -197,3 +197,14 @@ def test_dilute_gas_with_a_large_delta():
     params = ModelParameters(gamma1=0.0, gamma=0.1, bbar=1.0, delta0=1.0, R=0.0, alpha=0.5)  # delta = 100
     state = homogeneous_state(params, 1e-4)
     assert state.residual[()] < 1e-12 and reference_residual(params, state) < 1e-12
+
+
+def test_a_coexisting_gas_beyond_the_dilute_bound_is_named_as_such():
+    # delta = 75: the gas binodal lies below f = 1e-4, where the search stops; one line says so.
+    params = ModelParameters(gamma=1.0314822478358463, gamma1=0.9998594712341624, bbar=0.043229905681089933,
+                             delta0=79.43282347242814, R=1.0000002744895709, alpha=0.4349426552574499,
+                             c=10.457698440484904, a1=0.0, sigma=72.68939194542621, gradient_flux=True)
+    assert spinodal(params).exists[0]
+    with pytest.raises(ConvergenceError) as error:
+        binodal(params)
+    assert "gamma = 1.0314822478358463" in str(error.value) and "more dilute than f = 1e-4" in str(error.value)
