@@ -57,7 +57,7 @@ def _attempt(compute):
             warnings.simplefilter("ignore", RuntimeWarning)
             return compute()
     except (InputError, ConvergenceError) as error:
-        assert "gamma = " in str(error) or "point" in str(error) or "bracket" in str(error), str(error)
+        assert "gamma = " in str(error), str(error)  # says where it stopped
         event(type(error).__name__)
         return None
 
