@@ -170,6 +170,10 @@ class _PetscOptions:
 
     def blame(self, error: Exception) -> InputError | None:
         """A PETSc error caused by one of these options' values, as one line naming it."""
+        from petsc4py import PETSc
+
+        if not isinstance(error, PETSc.Error):
+            return None
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
         for key, value in self.options.items():
             if value and any(value in line for line in lines[1:]):
@@ -308,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{PROGRAM}: error: {_describe(error)}", file=sys.stderr)
         return EnvironmentFault.exit_status
     except Exception as error:
-        blamed = petsc.blame(error) if petsc is not None and type(error).__name__ == "Error" else None
+        blamed = None if petsc is None else petsc.blame(error)
         if blamed is None:
             raise
         if root:
