@@ -59,23 +59,22 @@ def retrying(function: Callable[..., T], *args, **kwargs) -> T:
     removing the entry if nobody has written to it for STALE_AFTER_S, or as it is (a compilation
     in progress elsewhere may finish meanwhile). A second timeout raises EnvironmentFault naming
     the file. Every rank decides alone, so that no rank waits for another on the way out."""
-    try:
-        return function(*args, **kwargs)
-    except (OSError, RuntimeError) as error:
-        if not _timed_out(error):
-            raise
-        source = stale_entry(error)
-        if source is not None and _age(source) >= STALE_AFTER_S:
-            source.unlink(missing_ok=True)
-            log.warning("removed %s, left unfinished by an interrupted JIT compilation; compiling again", source)
-    try:
-        return function(*args, **kwargs)
-    except (OSError, RuntimeError) as error:
-        if not _timed_out(error):
-            raise
-        source = stale_entry(error)
-        if source is None:
-            raise EnvironmentFault(f"the JIT compilation timed out twice ({str(error).splitlines()[0]})") from error
-        raise EnvironmentFault(f"the JIT cache entry {source} is unfinished and was written {_age(source):.0f} s ago; "
-                               f"if no other run is compiling, remove {source} (an interrupted compilation left it) "
-                               "and run again") from error
+    for attempt in ("first", "last"):
+        try:
+            return function(*args, **kwargs)
+        except (OSError, RuntimeError) as error:
+            if not _timed_out(error):
+                raise
+            source = stale_entry(error)
+            if attempt == "last":
+                raise EnvironmentFault(_named(source, error)) from error
+            if source is not None and _age(source) >= STALE_AFTER_S:
+                source.unlink(missing_ok=True)
+                log.warning("removed %s, left unfinished by an interrupted JIT compilation; compiling again", source)
+
+
+def _named(source: Path | None, error: BaseException) -> str:
+    if source is None:
+        return f"the JIT compilation timed out twice ({str(error).splitlines()[0]})"
+    return (f"the JIT cache entry {source} is unfinished and was written {_age(source):.0f} s ago; if no other run "
+            f"is compiling, remove {source} (an interrupted compilation left it) and run again")
