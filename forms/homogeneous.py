@@ -19,18 +19,21 @@ f and Gamma by a bracketed Newton iteration in ln(-x), x = ln(P/P_sat) = ln(T/(t
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from bifurcation.errors import ConvergenceError
+from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.roots import bracketed_roots
 from forms import closures as cl
-from forms.parameters import ModelParameters, ParameterError, check_filling_fraction
+from forms.parameters import LARGEST_GAMMA, ModelParameters, ParameterError, check_filling_fraction
 
 __all__ = [
+    "bracketed_in_gamma",
     "HomogeneousState",
     "homogeneous_state",
+    "homogeneous_pressure",
     "pressure_slope",
     "negative_compressibility",
     "spinodal",
@@ -69,9 +72,9 @@ class HomogeneousState:
 
 def _check_gamma(params: ModelParameters, gamma) -> np.ndarray:
     gamma = np.asarray(params.gamma if gamma is None else gamma, dtype=float)
-    bad = ~(np.isfinite(gamma) & (gamma > params.gamma1))
+    bad = ~(np.isfinite(gamma) & (gamma > params.gamma1) & (gamma <= LARGEST_GAMMA))
     if bad.any():
-        raise ParameterError("gamma", float(gamma[bad].flat[0]), f"gamma > gamma1 = {params.gamma1:g}")
+        raise ParameterError("gamma", float(gamma[bad].flat[0]), f"gamma1 = {params.gamma1!r} < gamma <= {LARGEST_GAMMA:g}")
     return gamma
 
 
@@ -120,13 +123,13 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     while pending.size:
         q_hi, _ = value_and_slope(hi[pending], pending)
         if not np.all(np.isfinite(q_hi)):
-            _fail(pending[~np.isfinite(q_hi)], f, gamma, "the heat balance is not finite (inputs beyond double precision)")
+            _fail(pending[~np.isfinite(q_hi)], f, gamma, "the heat balance is not finite", InputError)
         pending = pending[~(q_hi > 0)]
         lo[pending] = hi[pending]
         hi[pending] += np.log(2.0)
         underflow = ~(cl.saturation_pressure(eps[pending], k.at(pending)) * np.exp(-np.exp(hi[pending])) > 0)
         if underflow.any():
-            _fail(pending[underflow], f, gamma, "the pressure is below the smallest floating-point number")
+            _fail(pending[underflow], f, gamma, "the pressure is below the smallest floating-point number", InputError)
 
     y = hi.copy() if guess is None else np.clip(np.log(-guess), lo, hi)
     q_lo, q_hi = np.full(eps.shape, -1.0), np.ones(eps.shape)  # values at the bracket ends
@@ -157,9 +160,15 @@ def _solve_log_ratio(eps, k, f, gamma, guess=None):
     _fail(active, f, gamma, f"pressure not converged in {_MAX_ITERATIONS} iterations")
 
 
-def _fail(points, f, gamma, what):
+def _fail(points, f, gamma, what, error=ConvergenceError):
+    """Raise error at the first of points. InputError: the inputs, each within its range, together
+    give a state beyond double precision (no solver could do better); ConvergenceError: the solver failed."""
     first = points[0]
-    raise ConvergenceError(f"homogeneous state: {what} at f = {float(f[first])!r}, gamma = {float(gamma[first])!r}")
+    where = f"at f = {float(f[first])!r}, gamma = {float(gamma[first])!r}"
+    if error is InputError:
+        raise InputError(f"homogeneous state {where}: {what}; these inputs together are beyond double precision "
+                         "(allowed: states that fit in it)")
+    raise ConvergenceError(f"homogeneous state: {what} {where}")
 
 
 def balance_residuals(eps, T, E_v, k):
@@ -187,8 +196,9 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
 
     f and gamma broadcast against each other; gamma defaults to params.gamma. Instead of f,
     eps = 1/f - 1 = zeta - 1 may be given, for states within 1e-16 of close packing. Raises
-    ParameterError for f outside (0, 1) or gamma <= gamma1, ConvergenceError if the pressure
-    iteration fails (it names the (f, gamma) where it stopped).
+    ParameterError for f outside [1e-100, 1) or gamma outside (gamma1, 1e50], InputError for
+    inputs that are each in range but together give a state beyond double precision,
+    ConvergenceError if the pressure iteration fails (each names the (f, gamma) where it stopped).
     """
     f, gamma, eps, k = _inputs(params, f, gamma, eps)
     P = cl.saturation_pressure(eps, k) * np.exp(_log_ratio(f, gamma, eps, k))
@@ -201,6 +211,16 @@ def homogeneous_state(params: ModelParameters, f=None, gamma=None, *, eps=None) 
         _fail(np.flatnonzero(unresolved.ravel()), f.ravel(), gamma.ravel(),
               f"residual of Eqs. (4)-(5) above {_RESIDUAL_LIMIT:g}")
     return HomogeneousState(f, gamma, P, T, E_v, T_v, res_vertical, res_horizontal)
+
+
+def homogeneous_pressure(params: ModelParameters, gamma, eps, guess=None) -> tuple[np.ndarray, np.ndarray]:
+    """(P, x = ln(P/P_sat)) of the homogeneous states at flat arrays gamma and eps = 1/f - 1,
+    Newton starting from guess (x of nearby states) where given. For searches that call it at
+    many nearby points: no residual check on the way, which the search's own result carries."""
+    gamma, eps = np.broadcast_arrays(np.asarray(gamma, dtype=float), np.asarray(eps, dtype=float))
+    k = cl.Coefficients.from_parameters(params, gamma)
+    log_ratio = _solve_log_ratio(eps, k, 1.0 / (1.0 + eps), gamma, guess)
+    return cl.saturation_pressure(eps, k) * np.exp(log_ratio), log_ratio
 
 
 def _log_slope(eps, log_ratio, k):
@@ -239,6 +259,17 @@ class Spinodal:
     f: np.ndarray
     eps: np.ndarray
     p: np.ndarray
+
+
+def bracketed_in_gamma(function, lo, hi, xtol: float, gamma: np.ndarray, what: str) -> np.ndarray:
+    """bracketed_roots over points at the values gamma; a failure names the Gamma where it happened
+    and what it means (what: e.g. "spinodal: ... has no sign change ...")."""
+    try:
+        return bracketed_roots(function, lo, hi, xtol=xtol)
+    except ConvergenceError as error:
+        point = re.search(r"\(point (\d+)\)", str(error))
+        where = f" at gamma = {gamma[int(point.group(1))]!r}" if point else ""
+        raise ConvergenceError(f"{what}{where} ({error})") from None
 
 
 DILUTE_LN_EPS = np.log(1e4)  # ln(zeta - 1) of the most dilute gas considered (f = 1e-4); dp/df > 0 there
@@ -288,7 +319,10 @@ def spinodal(params: ModelParameters, gamma=None, xtol: float = 1e-14) -> Spinod
     if exists.any():
         points = np.flatnonzero(exists)
         lo, hi = dense[points], np.full(points.size, DILUTE_LN_EPS)
-        result[points] = bracketed_roots(lambda x, active: log_slope_at(x, points[active]), lo, hi, xtol=xtol)
+        result[points] = bracketed_in_gamma(
+            lambda x, active: log_slope_at(x, points[active]), lo, hi, xtol, gamma[points],
+            "spinodal: d ln p/d ln(zeta - 1) changes sign nowhere between close packing and f = 1e-4 (p_hom peaks "
+            "more dilute than f = 1e-4, or Gamma is at the critical point)")
     eps = np.exp(result)
     p = np.full(gamma.size, np.nan)
     if exists.any():

@@ -259,4 +259,6 @@ def _plot_modes(data: dict, modes: list, path: Path) -> None:
 
 
 COMMANDS = [Command("branches", "spatial problem on a mesh: homogeneous branch, its spectrum and branch points",
-                    _arguments, _run)]
+                    _arguments, _run,
+                    files=("branches.png", "eigenvalues.png", "modes.png", f"{STREAM} (streamed point by point)",
+                           "homogeneous.xdmf/.h5 (zeta and the critical modes, for ParaView)", "checkpoint/"))]
