@@ -154,7 +154,7 @@ def pressure(eps, T):
 
 def vertical_fraction(eps, delta):
     """T_v / E_v = (1 - 1/zeta)^delta."""
-    return eps**delta / (1 + eps) ** delta
+    return (eps / (1 + eps)) ** delta  # <= 1: no overflow of eps**delta in a dilute gas at large delta
 
 
 class _Kinetics:
@@ -190,7 +190,7 @@ def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics, excess_fraction=N
     heat_rates_at_ratio), it is used instead of that subtraction.
     theta sqrt(T)/lambda is assembled as eps^(delta - 1/2) so that neither theta nor 1/lambda is formed alone.
     """
-    theta_over_sqrt_eps = eps ** (k.delta - 0.5) / (1 + eps) ** k.delta
+    theta_over_sqrt_eps = (eps / (1 + eps)) ** (k.delta - 0.5) / (1 + eps) ** 0.5
     a = k.c * theta_over_sqrt_eps * kin.sqrt_T_over_lambda_sqrt_eps
     q = k.bbar * k.sqrt_Eg + k.c * kin.T_over_lambda * kin.sqrt_T
     root = _sqrt(a, q)(k.bbar**2 + 4 * a * q)
@@ -228,7 +228,7 @@ def heat_rates(eps, P, k: Coefficients, excess_fraction=None):
 def saturation_pressure(eps, k: Coefficients):
     """P_sat, the pressure at which T = theta E_g: there Eq. (4) gives E_v = E_g and the plate's
     net input vanishes (Phi > 0). Formed without theta alone, which can underflow."""
-    theta_over_eps = eps ** (k.delta - 1) / (1 + eps) ** k.delta
+    theta_over_eps = (eps / (1 + eps)) ** (k.delta - 1) / (1 + eps)
     return theta_over_eps * k.sqrt_Eg**2 / _temperature_per_eps(eps)
 
 

@@ -189,10 +189,6 @@ def test_density_gradient_flux_area_by_an_independent_quadrature():
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(strict=True, raises=InputError, reason=(
-    "found by this suite: forms/closures.py forms eps**(delta - 1) and eps**(delta - 1/2), which overflow in a "
-    "dilute gas once delta = delta0/Gamma^2 is large (1e4**99 here), so a representable state is reported as "
-    "beyond double precision; (eps/(1 + eps))**(delta - 1)/(1 + eps) is the same number without the overflow"))
 def test_dilute_gas_with_a_large_delta():
     params = ModelParameters(gamma1=0.0, gamma=0.1, bbar=1.0, delta0=1.0, R=0.0, alpha=0.5)  # delta = 100
     state = homogeneous_state(params, 1e-4)
