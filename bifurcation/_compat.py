@@ -117,7 +117,11 @@ def rectangle_mesh(comm, lengths, cells, diagonal: str = "crossed"):
 
 
 def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
-    """(mesh, cell tags, facet tags) from a gmsh model that lives on `rank`."""
+    """(mesh, cell tags, facet tags) from a gmsh model that lives on `rank`.
+
+    model_to_mesh returns a tuple up to dolfinx 0.9 and a MeshData named tuple from 0.10; both
+    start with these three.
+    """
     from dolfinx.io import gmshio
 
     mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)[:3]
@@ -125,6 +129,7 @@ def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
 
 
 def interpolation_points(V):
+    """Reference points at which V's element interpolates (a method up to dolfinx 0.9, a property from 0.10)."""
     points = V.element.interpolation_points
     return points() if callable(points) else points
 
