@@ -2,6 +2,10 @@
 # make test   install what is missing, then run the tests, serial and under mpirun -n 2
 # make bench  benchmarks, printing their figures
 # make figures  the plots of docs/results.md
+# make test-trixie  the same tests in a Debian 13 chroot (dolfinx 0.9), serial and under mpirun -n 2,
+#                   then compare-legs; the chroot is built once per package list, in /var/cache/granular-bif
+# make compare-legs  the Bratu fold, the spinodal and a binodal on both legs, agreeing to 1e-12
+# make run-trixie   make run on both legs, the two phase diagrams compared
 #
 # Everything runs on Debian's /usr/bin/python3 through a venv that sees Debian's packages
 # (dolfinx, PETSc, SLEPc, MPI come from apt, never from pip).
@@ -17,7 +21,7 @@ DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-r
 INSTALLED := $(VENV)/.installed
 OUT := results
 
-.PHONY: run test test-serial test-mpi bench figures deps clean
+.PHONY: run test test-serial test-mpi test-trixie compare-legs run-trixie bench figures deps clean
 .DEFAULT_GOAL := run
 
 deps:
@@ -51,6 +55,33 @@ test-serial: deps $(INSTALLED)
 PYTEST_RANK := $(PYTHON) -m pytest -p no:cacheprovider --color=no -m mpi --basetemp="$$(mktemp -d)" tests
 test-mpi: deps $(INSTALLED)
 	$(MPIRUN) -n 2 bash -c 'if [ "$$OMPI_COMM_WORLD_RANK" = 0 ]; then exec $(PYTEST_RANK); else exec $(PYTEST_RANK) -q > /dev/null; fi'
+
+# The Debian 13 leg: .ci/trixie builds (or reuses) the chroot for this package list, copies the
+# clone to /src in it and runs the command there; the chroot's venv is /opt/venv, never ours.
+TRIXIE := DEBIAN_PACKAGES="$(DEBIAN_PACKAGES)" .ci/trixie
+TRIXIE_VENV := make -s VENV=/opt/venv /opt/venv/.installed >&2 &&
+LEGS := $(OUT)/legs
+test-trixie:
+	$(TRIXIE) make VENV=/opt/venv test
+	@$(MAKE) --no-print-directory compare-legs
+
+# The Bratu fold, the spinodal and a binodal, printed by both legs; they must agree to 1e-12.
+compare-legs: deps $(INSTALLED)
+	@mkdir -p $(LEGS)
+	set -o pipefail; $(PYTHON) -m studies.compare_legs | tee $(LEGS)/debian12.json
+	set -o pipefail; $(TRIXIE) bash -c '$(TRIXIE_VENV) /opt/venv/bin/python -m studies.compare_legs' | tee $(LEGS)/debian13.json
+	$(PYTHON) -m studies.compare_legs $(LEGS)/debian12.json $(LEGS)/debian13.json
+
+# make run on both legs, and the two phase diagrams compared number by number. Not to 1e-12:
+# where eps_gas ~ 1e-12 or p ~ 1e-9 (the ends of the curves) the values are ill-conditioned, and
+# last-bit differences between the two releases' libm, numpy and scipy show (measured: 8 of 1537
+# numbers differ by more than 1e-12 relative, the largest by 1.9e-10).
+run-trixie: run
+	@mkdir -p $(OUT)/trixie
+	$(TRIXIE) bash -c 'make VENV=/opt/venv run >&2 && cat results/phase-diagram/phase-diagram.json' \
+	  > $(OUT)/trixie/phase-diagram.json
+	$(PYTHON) -m studies.compare_legs --tolerance 1e-9 $(OUT)/phase-diagram/phase-diagram.json \
+	  $(OUT)/trixie/phase-diagram.json
 
 bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous
