@@ -7,15 +7,20 @@ through these functions where the two spell a feature differently.
 from __future__ import annotations
 
 import inspect
+import types
 
+import dolfinx.fem.petsc as _petsc
 from dolfinx import fem
 
 __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
            "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
 
-# assemble_vector, assemble_matrix (on an existing Mat) and create_vector: the same in both.
-import dolfinx.fem.petsc as assemble
+# The dolfinx.fem.petsc functions spelled the same in 0.5 and 0.9 (assemble_matrix dispatches on
+# an existing Mat in both). apply_lifting and set_bc are not among them (a keyword was renamed;
+# use the functions below), so that a call through `assemble` works on both or fails on both.
+assemble = types.SimpleNamespace(create_vector=_petsc.create_vector, create_matrix=_petsc.create_matrix,
+                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_petsc.assemble_matrix)
 
 
 def _keyword(function, new: str, old: str) -> str:
@@ -23,10 +28,10 @@ def _keyword(function, new: str, old: str) -> str:
     return new if new in inspect.signature(function).parameters else old
 
 
-# dolfinx 0.6 renamed the scale of the lifting and of set_bc to alpha, and fem.form's
-# form_compiler_params/jit_params to form_compiler_options/jit_options.
-_ALPHA = _keyword(assemble.apply_lifting, "alpha", "scale")
-_SET_BC_ALPHA = _keyword(assemble.set_bc, "alpha", "scale")
+# dolfinx 0.6 renamed fem.form's form_compiler_params/jit_params to form_compiler_options/
+# jit_options, and 0.9 the scale of apply_lifting and set_bc to alpha.
+_ALPHA = _keyword(_petsc.apply_lifting, "alpha", "scale")
+_SET_BC_ALPHA = _keyword(_petsc.set_bc, "alpha", "scale")
 _FORM_COMPILER_OPTIONS = _keyword(fem.form, "form_compiler_options", "form_compiler_params")
 _JIT_OPTIONS = _keyword(fem.form, "jit_options", "jit_params")
 
@@ -61,12 +66,12 @@ def assemble_scalar(form) -> float:
 
 def apply_lifting(b, forms, bcs, x0=(), alpha: float = 1.0) -> None:
     """b -= alpha A_j (g_j - x0_j) on the Dirichlet dofs of the bilinear forms `forms`."""
-    assemble.apply_lifting(b, forms, bcs=bcs, x0=list(x0), **{_ALPHA: alpha})
+    _petsc.apply_lifting(b, forms, bcs=bcs, x0=list(x0), **{_ALPHA: alpha})
 
 
 def set_bc(b, bcs, x0=None, alpha: float = 1.0) -> None:
     """b = alpha (g - x0) on the Dirichlet dofs (owned entries only)."""
-    assemble.set_bc(b, bcs, x0, **{_SET_BC_ALPHA: alpha})
+    _petsc.set_bc(b, bcs, x0, **{_SET_BC_ALPHA: alpha})
 
 
 # -- spatial problems: meshes, expressions, field output ------------------------------------

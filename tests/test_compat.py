@@ -42,6 +42,11 @@ def test_set_bc_and_apply_lifting_take_alpha():
     assert np.all(b.getArray()[dofs] == 0.0)
 
 
+def test_assemble_offers_only_what_is_spelled_the_same_in_both():
+    # set_bc and apply_lifting through `assemble` would work on one release only.
+    assert not hasattr(_compat.assemble, "set_bc") and not hasattr(_compat.assemble, "apply_lifting")
+
+
 def test_compile_form_hands_on_both_option_sets(tmp_path):
     # Options reach FFCx (they are part of the module's hash) and the JIT (where it caches).
     domain = _compat.interval_mesh(MPI.COMM_SELF, 2, 1.0)
