@@ -189,7 +189,7 @@ class StabilitySolver:
             _assemble.assemble_vector(vec, form)
         vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         if bc_rows_zero:
-            _assemble.set_bc(vec, self.problem.bcs, scale=0.0)
+            _compat.set_bc(vec, self.problem.bcs, alpha=0.0)
 
     def _scalar(self, form) -> float:
         return 0.0 if form is None else self.problem.comm.allreduce(_compat.assemble_scalar(form))
