@@ -17,7 +17,7 @@ PYTHON := $(VENV)/bin/python
 MPIRUN := mpirun --allow-run-as-root --oversubscribe
 DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-real python3-mpi4py \
 	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-venv python3-pip \
-	python3-setuptools python3-wheel python3-hypothesis openmpi-bin
+	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin
 INSTALLED := $(VENV)/.installed
 OUT := results
 
