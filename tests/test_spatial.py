@@ -162,3 +162,21 @@ def test_disk_axisymmetric_mode_is_a_transcritical_branch_point():
     assert nearest.kind == "branch_point" and nearest.multiplicity == 1, kinds
     assert nearest.quadratic_coefficient > 1e-2
     solver.destroy()
+
+
+def test_branch_point_in_gamma_at_fixed_f_is_where_the_dispersion_relation_says():
+    # continued in Gamma at f = 0.84 (L = 50): the uniform gas regains stability as shaking grows,
+    # the count falls at the Gamma where F k^2 + dPhi/dzeta = 0 for k = pi/L
+    from scipy.optimize import brentq
+
+    L, f = 50.0, 0.84
+    k2 = (math.pi / L) ** 2
+    analytic = brentq(lambda g: float(marginal_k2(PARAMS, f, g)) - k2, 0.9, 1.15, xtol=1e-14)
+    model = spatial_model(PARAMS, Domain(1, "interval", L, None, 200, 2), f, analytic - 0.01)
+    solver = StabilitySolver(model.problem)
+    branch = continuation(model.problem, "gamma", (analytic - 0.01, analytic + 0.01),
+                          ContinuationSettings(step=0.004, max_step=0.004), stability=solver)
+    solver.destroy()
+    crossings = [bp for bp in branch.branch_points if (bp.count_before, bp.count_after) == (1, 0)]
+    assert len(crossings) == 1 and abs(crossings[0].value - analytic) < 1e-8
+    assert crossings[0].record["parameters"]["f"] == f
