@@ -105,6 +105,18 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
     c_lo = min(before.n_unstable, after.n_unstable)
     zero = lambda stability: solver.settings.zero_tolerance * stability.window
     base = system.dot(t, x)
+
+    def evaluate(s, a, b):
+        """(s, crossing value, state) corrected at arclength s, from the secant guess through a and b."""
+        weight = (s - a[0]) / (b[0] - a[0])
+        guess = a[2].copy().scale(1.0 - weight).axpy(weight, b[2])
+        result = correct(system, guess, t, base + s, **newton)
+        guess.destroy()
+        if not result.converged:
+            raise ConvergenceError(f"branch point location at {system.parameter} = {result.state.p:.12g}: {result.reason}")
+        stability = solver.compute()
+        return s, _crossing_value(stability, c_lo, zero(stability)), result.state
+
     a = (0.0, _crossing_value(before, c_lo, zero(before)), x.copy())
     b = (system.dot(t, y) - base, _crossing_value(after, c_lo, zero(after)), y.copy())
     bracket = math.sqrt(tolerance) * max(1.0, abs(b[0] - a[0]))
@@ -114,23 +126,23 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         iterations += 1
         s = b[0] - b[1] * (b[0] - a[0]) / (b[1] - a[1]) if np.isfinite(a[1] + b[1]) and b[1] != a[1] else 0.5 * (a[0] + b[0])
         lo, hi = min(a[0], b[0]), max(a[0], b[0])
-        margin = 0.5 * bracket
+        margin = min(0.5 * bracket, 0.25 * (hi - lo))
         s = min(max(s, lo + margin), hi - margin)  # keep every corrector a bracket away from the crossing
-        weight = (s - a[0]) / (b[0] - a[0])
-        guess = a[2].copy().scale(1.0 - weight).axpy(weight, b[2])
-        result = correct(system, guess, t, base + s, **newton)
-        guess.destroy()
-        if not result.converged:
-            raise ConvergenceError(f"branch point location at {system.parameter} = {result.state.p:.12g}: {result.reason}")
-        stability = solver.compute()
-        value = _crossing_value(stability, c_lo, zero(stability))
-        point = (s, value, result.state)
+        point = evaluate(s, a, b)
         history.append(point)
+        value = point[1]
         if (value > 0) == (b[1] > 0):
             b = point
             a = (a[0], 0.5 * a[1], a[2])  # Illinois: halve the value at the end that stays
         else:
             a, b = b, point
+    if len(history) < 3:
+        # bracketed at once: a third point, a bracket beyond the end with the lower count, estimates
+        # the error (beyond the other end a second eigenvalue may already have crossed, and the
+        # crossing value would follow that one)
+        ends = sorted([a, b], key=lambda item: item[0])
+        low_first = before.n_unstable == c_lo
+        history.append(evaluate(ends[0][0] - bracket if low_first else ends[1][0] + bracket, *ends))
     (sa, fa, xa), (sb, fb, xb) = sorted([a, b], key=lambda item: item[0])
     fa, fb = (_true_value(history, sa), _true_value(history, sb))
     weight = fa / (fa - fb)

@@ -84,6 +84,12 @@ def _run(args: argparse.Namespace) -> Report:
     problem = model.problem
     log.info("%s, %d cells, P%d: %d unknowns on %d rank(s); homogeneous branch from f = %g to %g",
              _describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, args.f_start, args.f_stop)
+    resolution = _resolution(params, domain, args.f_start, args.f_stop)
+    if resolution["cells_per_wavelength"] < 10:
+        log.warning("the mesh is too coarse for the shortest unstable wavelength 2 pi/k_max = %.4g "
+                    "(k_max = %.4g, at f = %.4g): %.1f cells per wavelength, at least 10 are needed; "
+                    "raise --cells (or --degree)", 2 * math.pi / resolution["k_max"], resolution["k_max"],
+                    resolution["f"], resolution["cells_per_wavelength"])
     solver = StabilitySolver(problem, StabilitySettings(nev=args.nev))
     out, checkpoint = for_command(args.out, args.resume, command_signature(args))
     args.out = out
@@ -157,7 +163,7 @@ def _run(args: argparse.Namespace) -> Report:
                        "width": domain.rect_width if domain.shape == "rectangle" else None, "cells": domain.cells,
                        "degree": domain.degree, "unknowns": problem.size() + 1, "ranks": comm.size},
             "neumann_modes": [{"k": k, "multiplicity": mult, "mode": label} for k, mult, label in domain.neumann_modes(6)],
-            "stop_reason": branch.stop_reason, "counts": branch.counts, "timing": timing,
+            "resolution": resolution, "stop_reason": branch.stop_reason, "counts": branch.counts, "timing": timing,
             "preset": args.preset, "params": params.as_dict(),
             "stream": None if out is None else str(out / STREAM)}
     summary = _summary(data, domain)
@@ -166,6 +172,19 @@ def _run(args: argparse.Namespace) -> Report:
     if modes:
         figures["modes.png"] = lambda path: _plot_modes(data, modes, path)
     return Report(summary, data, figures)
+
+
+def _resolution(params, domain, f_start: float, f_stop: float) -> dict:
+    """The shortest wavelength that turns unstable between f_start and f_stop, 2 pi/k_max with
+    k_max^2 = max(-dPhi/dzeta / F) (the dispersion relation), and how many cells resolve it."""
+    from forms.spatial import marginal_k2
+
+    f = np.linspace(min(f_start, f_stop), max(f_start, f_stop), 200)
+    k2 = marginal_k2(params, f)
+    i = int(np.argmax(k2))
+    k_max = math.sqrt(max(float(k2[i]), (math.pi / domain.length) ** 2))
+    h = domain.length / domain.cells / domain.degree
+    return {"k_max": k_max, "f": float(f[i]), "cells_per_wavelength": 2 * math.pi / (k_max * h)}
 
 
 def _describe(domain) -> str:
