@@ -47,6 +47,7 @@ from slepc4py import SLEPc
 from bifurcation import _compat
 from bifurcation.bordered import BorderedMatrix
 from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.newton import assemble_into, global_scalar
 from bifurcation.problem import BifurcationProblem, diff_constant
 
 __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
@@ -183,16 +184,10 @@ class StabilitySolver:
 
     # -- assembly at the loaded state ------------------------------------------------------
     def _vector(self, vec, form, bc_rows_zero: bool) -> None:
-        with vec.localForm() as local:
-            local.set(0.0)
-        if form is not None:
-            _assemble.assemble_vector(vec, form)
-        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        if bc_rows_zero:
-            _compat.set_bc(vec, self.problem.bcs, alpha=0.0)
+        assemble_into(self.problem, vec, form, bc_rows_zero)
 
     def _scalar(self, form) -> float:
-        return 0.0 if form is None else self.problem.comm.allreduce(_compat.assemble_scalar(form))
+        return global_scalar(self.problem, form)
 
     def _matrix(self, A, form, diagonal: float) -> None:
         A.zeroEntries()

@@ -159,6 +159,24 @@ class BorderedSystem(Protocol):
         """d(u, s)/d(name) at fixed continued parameter (used by `events.SensitivityZero`)."""
 
 
+def global_scalar(problem: BifurcationProblem, form) -> float:
+    """A rank-0 form at the problem's loaded state, summed over ranks (0 for None)."""
+    if form is None:
+        return 0.0
+    return problem.comm.allreduce(_compat.assemble_scalar(form))
+
+
+def assemble_into(problem: BifurcationProblem, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
+    """A rank-1 form into vec (zero for None), ghost contributions summed; Dirichlet rows zeroed if asked."""
+    with vec.localForm() as local:
+        local.set(0.0)
+    if form is not None:
+        _assemble.assemble_vector(vec, form)
+    vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    if bc_rows_zero:
+        _compat.set_bc(vec, problem.bcs, alpha=0.0)
+
+
 def same_state(a: State, b: State, comm) -> bool:
     """a == b exactly, on every rank (one collective)."""
     local = bool(a.p == b.p and np.array_equal(a.s, b.s)
@@ -297,19 +315,11 @@ class LinearSystem:
     # -- assembly -------------------------------------------------------------------
     def scalar(self, form) -> float:
         """A rank-0 form at the loaded state, summed over ranks (0 for None)."""
-        if form is None:
-            return 0.0
-        return self.problem.comm.allreduce(_compat.assemble_scalar(form))
+        return global_scalar(self.problem, form)
 
     def vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
         """A rank-1 form into vec (zero for None), ghost contributions summed; Dirichlet rows zeroed if asked."""
-        with vec.localForm() as local:
-            local.set(0.0)
-        if form is not None:
-            _assemble.assemble_vector(vec, form)
-        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        if bc_rows_zero:
-            _compat.set_bc(vec, self.problem.bcs, alpha=0.0)
+        assemble_into(self.problem, vec, form, bc_rows_zero)
 
     def residual(self) -> None:
         """b = F (Dirichlet rows u - g) and G at the loaded state."""
