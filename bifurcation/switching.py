@@ -1,0 +1,205 @@
+"""Branch switching: from a located branch point onto the branches that bifurcate there.
+
+At a branch point x_bp (a `BranchPoint` located with keep_event_states=True: its state, the
+old branch's tangent t and the critical mode(s)), each bifurcating branch is entered along a
+direction v of the kernel:
+
+* v is the critical mode as a State (field, scalars, no parameter component), made orthogonal
+  to t and of unit length in the weighted inner product of continuation;
+* the predictor is x_bp + h v, with h a chosen small distance (`SwitchSettings.amplitude`, in
+  that norm), not a normal-form amplitude: the normal form's cubic coefficient would need third
+  derivatives and a second-order solve, and a wrong h is caught by the check below anyway;
+* the corrector works on the hyperplane <v, x - x_bp> = h, orthogonal to v through the
+  predictor (`continuation(..., start=predictor, start_tangent=v)`). The old branch runs along
+  t, orthogonal to v, so it meets that hyperplane only far from x_bp (not at all where a
+  symmetry keeps its v-component zero): the corrector cannot fall back onto it near x_bp;
+* the corrected point is checked to be off the old branch: its field's component along the
+  field of v, relative to h, is the `departure`, 1 when the displacement is all in the mode and
+  near 0 when the hyperplane is met by sliding along the old branch in the parameter. Below
+  `min_departure` h is grown (and past `retries`, shrunk instead) and the switch retried; every
+  attempt is logged and kept;
+* the new branch is continued from that point with its tangent oriented by v, i.e. away from
+  the branch point: it then moves in the parameter whichever way the branch goes (backwards at a
+  subcritical pitchfork), and (p_1 - p_bp)/h^2 estimates the normal form's curvature.
+
+Both signs of v give the two halves of a pitchfork (or the two sides of a transcritical
+branch). At a multiple zero eigenvalue (a disk's first mode, a square) every computed kernel
+mode is used as a direction, after orthonormalisation: these are symmetry-adapted directions
+only in so far as the eigensolver returns them so (for O(2) any direction of the kernel gives
+the same branch, rotated); branches that need a combination of modes are not sought.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bifurcation.continuation import Branch, ContinuationSettings, continuation
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.newton import LinearSystem, State, correct
+
+__all__ = ["SwitchSettings", "Attempt", "SwitchedBranch", "kernel_directions", "departure", "enter", "switch"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SwitchSettings:
+    """How a branch is entered.
+
+    amplitude       h: the predictor's distance from the branch point along the unit direction
+                    (continuation's weighted norm)
+    min_departure   the corrected point must have moved at least this fraction of h along the mode
+    retries         attempts with h grown by `grow` each time, then as many with h shrunk from the
+                    first amplitude by `grow`
+    grow            factor between attempts
+    signs           which halves: +1, -1 or both
+    """
+
+    amplitude: float = 0.05
+    min_departure: float = 0.5
+    retries: int = 3
+    grow: float = 2.0
+    signs: tuple = (1, -1)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.amplitude) and self.amplitude > 0):
+            raise InputError(f"switch amplitude = {self.amplitude!r} must be a positive number")
+        if not 0 < self.min_departure < 1:
+            raise InputError(f"switch min_departure = {self.min_departure!r} must lie in (0, 1)")
+        if self.grow <= 1 or self.retries < 0:
+            raise InputError("switch grow must exceed 1 and retries be >= 0")
+        if not self.signs or any(sign not in (1, -1) for sign in self.signs):
+            raise InputError(f"switch signs = {self.signs!r} must be a non-empty tuple of +1/-1")
+
+
+@dataclass
+class Attempt:
+    amplitude: float
+    departure: float
+    outcome: str  # "accepted", "too close to the old branch", or the corrector's failure
+
+
+@dataclass
+class SwitchedBranch:
+    """One switched branch: how it was entered and the continued branch."""
+
+    mode: int  # which kernel direction
+    sign: int
+    amplitude: float  # the h that was accepted
+    departure: float
+    curvature: float  # (p_1 - p_bp)/h^2: the normal form's p'' / 2 along the new branch, estimated
+    leaves: int  # +1 / -1: the sign of dp/ds at the first point (-1: backwards, a subcritical pitchfork)
+    attempts: list[Attempt]
+    branch: Branch
+    start: State = field(repr=False, default=None)  # the corrected first point
+
+
+def _require(point) -> None:
+    if point.state is None or point.tangent is None:
+        raise InputError("switching needs the branch point's state and tangent: continue with keep_event_states=True")
+    if not point.modes:
+        raise InputError("switching needs the branch point's critical modes")
+
+
+def kernel_directions(system: LinearSystem, point) -> list[State]:
+    """The critical modes as States (p = 0), orthonormalised against the old tangent and each other
+    in the weighted inner product (Gram-Schmidt, the tangent first)."""
+    _require(point)
+    t = point.tangent.copy().scale(1.0 / system.norm(point.tangent))
+    basis, directions = [t], []
+    for mode in point.modes:
+        v = State(mode.u.copy(), np.array(mode.s, dtype=float), 0.0)
+        for b in basis:
+            v.axpy(-system.dot(v, b), b)
+        size = system.norm(v)
+        if size == 0:
+            raise ConvergenceError("a critical mode is parallel to the old branch's tangent: not a branch point")
+        v.scale(1.0 / size)
+        basis.append(v)
+        directions.append(v)
+    t.destroy()
+    return directions
+
+
+def departure(system: LinearSystem, x: State, origin: State, v: State, h: float) -> float:
+    """The field of x - origin along the field of v, relative to h: 1 for a displacement along v."""
+    shift = x.u.copy()
+    shift.axpy(-1.0, origin.u)
+    along = shift.dot(v.u) / v.u.dot(v.u)
+    shift.destroy()
+    return float(along / h)
+
+
+def enter(system: LinearSystem, point, v: State, h: float, newton: dict) -> tuple[State | None, Attempt]:
+    """One attempt: predictor x_bp + h v, corrected on <v, x> = <v, predictor>."""
+    predictor = point.state.copy().axpy(h, v)
+    result = correct(system, predictor, v, system.dot(v, predictor), **newton)
+    predictor.destroy()
+    if not result.converged:
+        result.state.destroy()
+        return None, Attempt(h, math.nan, f"corrector failed: {result.reason}")
+    return result.state, Attempt(h, departure(system, result.state, point.state, v, h), "accepted")
+
+
+def _amplitudes(settings: SwitchSettings):
+    h = settings.amplitude
+    yield h
+    for k in range(1, settings.retries + 1):
+        yield h * settings.grow**k
+    for k in range(1, settings.retries + 1):
+        yield h / settings.grow**k
+
+
+def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSettings = ContinuationSettings(),
+           switch_settings: SwitchSettings = SwitchSettings(), *, stability=None, events=(), stream=None,
+           keep_event_states: bool = False, on_point=None) -> list[SwitchedBranch]:
+    """Every branch bifurcating at `point` along its kernel directions (both signs), each continued
+    in the branch point's parameter within `bounds` with `settings` (stability, events, on_point
+    as for `continuation`). `stream`, if given, is a format string with fields {mode} and {sign}
+    naming each branch's JSON-lines file.
+
+    Raises ConvergenceError if some direction cannot be entered with any amplitude.
+    """
+    _require(point)
+    parameter = point.parameter
+    system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight)
+    switched = []
+    try:
+        for index, direction in enumerate(kernel_directions(system, point)):
+            for sign in switch_settings.signs:
+                v = direction.copy().scale(sign)
+                start, attempts = None, []
+                for h in _amplitudes(switch_settings):
+                    state, attempt = enter(system, point, v, h, settings.newton)
+                    attempts.append(attempt)
+                    if state is not None and not attempt.departure >= switch_settings.min_departure:
+                        attempt.outcome = "too close to the old branch"
+                        state.destroy()
+                        state = None
+                    log.info("switch at %s = %.10g, mode %d, sign %+d: h = %.3g, departure %.3f: %s", parameter,
+                             point.value, index, sign, h, attempt.departure, attempt.outcome)
+                    if state is not None:
+                        start = state
+                        break
+                if start is None:
+                    raise ConvergenceError(f"could not switch at {parameter} = {point.value:.12g} along mode {index}, "
+                                           f"sign {sign:+d}: " + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
+                h = attempts[-1].amplitude
+                name = None if stream is None else str(stream).format(mode=index, sign="plus" if sign > 0 else "minus")
+                branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
+                                      stability=stability, start=start, start_tangent=v, on_point=on_point)
+                first = branch.points[0]
+                curvature = (first.parameters[parameter] - point.value) / h**2
+                leaves = 1 if first.tangent_parameter > 0 else -1
+                log.info("switched branch (mode %d, sign %+d) leaves %s in %s (curvature %.3g)", index, sign,
+                         "forwards" if leaves > 0 else "backwards", parameter, curvature)
+                switched.append(SwitchedBranch(index, sign, h, attempts[-1].departure, curvature, leaves, attempts,
+                                               branch, start))
+                v.destroy()
+            direction.destroy()
+    finally:
+        system.destroy()
+    return switched

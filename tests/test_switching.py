@@ -1,0 +1,87 @@
+"""Branch switching (bifurcation.switching) on steady Cahn-Hilliard with a mass constraint, where
+the pitchfork's location, direction and amplitude are known from the normal form (cahn_hilliard.py)."""
+import math
+
+import numpy as np
+import pytest
+
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.eigen import StabilitySolver
+from bifurcation.switching import SwitchSettings, switch
+from cahn_hilliard import amplitude_slope, cahn_hilliard, critical_mass
+
+LENGTH, CELLS, DEGREE = 1.0, 200, 2  # P2: the discrete branch point is the analytic one to ~1e-10
+
+
+def _switched(m_c: float, weighted: bool, amplitude: float = 0.01):
+    eps = math.sqrt(1 - 3 * m_c**2) * LENGTH / math.pi
+    assert abs(critical_mass(eps, LENGTH) - m_c) < 1e-15
+    bounds = (m_c - 0.02, m_c + 0.01)  # each switched branch ends on one of them
+    problem = cahn_hilliard(CELLS, eps, bounds[0], LENGTH, DEGREE, weighted)
+    stability = StabilitySolver(problem)
+    homogeneous = continuation(problem, "m", bounds, ContinuationSettings(step=0.02, max_step=0.02),
+                               stability=stability, keep_event_states=True)
+    point = homogeneous.branch_points[0]
+    assert point.kind == "pitchfork" and point.multiplicity == 1
+    settings = ContinuationSettings(step=0.01, max_step=0.01, max_steps=40)
+    branches = switch(problem, point, bounds, settings, SwitchSettings(amplitude=amplitude), stability=stability)
+    stability.destroy()
+    return point, branches
+
+
+def _fit(branch, count=6):
+    """m against a1^2 near the branch point (smooth there, unlike a1 against m), cubic:
+    (m at a1 = 0, d(a1^2)/dm there)."""
+    m, a1 = branch.values("m")[:count], branch.values("a1")[:count]
+    c = np.polyfit(a1**2, m, 3)
+    return c[-1], 1 / c[-2]
+
+
+def _check_halves(point, branches, amplitude, leaves, n_unstable):
+    assert [b.sign for b in branches] == [1, -1]
+    for b in branches:
+        assert b.departure > 0.99 and b.amplitude == amplitude and b.leaves == leaves
+        assert b.attempts[-1].outcome == "accepted"
+        m = b.branch.values("m")
+        assert np.all(np.sign(np.diff(m)) == leaves)  # away from the branch point, monotonically
+        # off the homogeneous branch from the first point on, and growing: |a1| ~ sqrt(|m - m_c|)
+        a1 = np.abs(b.branch.values("a1"))
+        assert a1[0] > 0.5 * amplitude and np.all(np.diff(a1) > 0)
+        assert [p.stability["n_unstable"] for p in b.branch.points] == [n_unstable] * len(m)
+        assert b.branch.stop_reason == "parameter bound"
+    plus, minus = (b.branch.points[-1] for b in branches)
+    # mirror images at the same m (the bound), u(x) -> u(L - x): the cos(pi x/L) coefficient changes
+    # sign, the cos(2 pi x/L) one does not
+    assert plus.parameters["m"] == minus.parameters["m"]
+    assert abs(plus.functionals["a1"] + minus.functionals["a1"]) < 1e-9
+    assert abs(plus.functionals["a2"] - minus.functionals["a2"]) < 1e-9
+    assert abs(plus.functionals["a2"]) > 1e-3
+
+
+# symmetric (unstable count by inertia) and weighted (by the eigenvalue window); in parallel the
+# weighted one only: the inertia count fails there on its second factorisation (MUMPS ICNTL(13))
+VARIANTS = [False, pytest.param(True, marks=pytest.mark.mpi)]
+
+
+@pytest.mark.parametrize("weighted", VARIANTS)
+def test_supercritical_pitchfork_both_halves_stable_forwards_with_the_normal_form_amplitude(weighted):
+    m_c = -0.3  # m_c^2 < 1/5: supercritical
+    point, branches = _switched(m_c, weighted)
+    _check_halves(point, branches, 0.01, leaves=1, n_unstable=0)
+    for b in branches:
+        root, slope = _fit(b.branch)
+        assert abs(root - m_c) < 1e-8  # the new branch leaves the analytic branch point
+        assert abs(slope / amplitude_slope(m_c) - 1) < 1e-4
+        assert b.curvature > 0
+
+
+@pytest.mark.parametrize("weighted", VARIANTS)
+def test_subcritical_pitchfork_leaves_backwards_unstable(weighted):
+    m_c = -0.55  # m_c^2 > 1/5: subcritical
+    point, branches = _switched(m_c, weighted)
+    _check_halves(point, branches, 0.01, leaves=-1, n_unstable=1)
+    for b in branches:
+        root, slope = _fit(b.branch)
+        assert abs(root - m_c) < 1e-8
+        assert abs(slope / amplitude_slope(m_c) - 1) < 1e-4
+        assert b.curvature < 0
