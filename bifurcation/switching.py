@@ -16,8 +16,8 @@ direction v of the kernel:
 * the corrected point is checked to be off the old branch: its field's component along the
   field of v, relative to h, is the `departure`, 1 when the displacement is all in the mode and
   near 0 when the hyperplane is met by sliding along the old branch in the parameter. Below
-  `min_departure` h is grown (and past `retries`, shrunk instead) and the switch retried; every
-  attempt is logged and kept;
+  `min_departure` h is grown, and after a corrector failure shrunk, and the switch retried (up to
+  1 + 2 `retries` attempts); every attempt is logged and kept;
 * the new branch is continued from that point with its tangent oriented by v, i.e. away from
   the branch point: it then moves in the parameter whichever way the branch goes (backwards at a
   subcritical pitchfork), and (p_1 - p_bp)/h^2 estimates the normal form's curvature.
@@ -37,10 +37,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bifurcation.continuation import Branch, ContinuationSettings, continuation
+from bifurcation.eigen import StabilitySolver
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.newton import LinearSystem, State, correct
 
-__all__ = ["SwitchSettings", "Attempt", "SwitchedBranch", "kernel_directions", "departure", "enter", "switch"]
+__all__ = ["SwitchSettings", "Attempt", "SwitchedBranch", "kernel_directions", "departure", "enter", "switch",
+           "ConfirmedStability"]
 
 log = logging.getLogger(__name__)
 
@@ -52,9 +54,8 @@ class SwitchSettings:
     amplitude       h: the predictor's distance from the branch point along the unit direction
                     (continuation's weighted norm)
     min_departure   the corrected point must have moved at least this fraction of h along the mode
-    retries         attempts with h grown by `grow` each time, then as many with h shrunk from the
-                    first amplitude by `grow`
-    grow            factor between attempts
+    retries         up to 1 + 2 retries attempts
+    grow            h is multiplied (too close to the old branch) or divided (corrector failed) by this
     signs           which halves: +1, -1 or both
     """
 
@@ -144,15 +145,6 @@ def enter(system: LinearSystem, point, v: State, h: float, newton: dict) -> tupl
     return result.state, Attempt(h, departure(system, result.state, point.state, v, h), "accepted")
 
 
-def _amplitudes(settings: SwitchSettings):
-    h = settings.amplitude
-    yield h
-    for k in range(1, settings.retries + 1):
-        yield h * settings.grow**k
-    for k in range(1, settings.retries + 1):
-        yield h / settings.grow**k
-
-
 def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSettings = ContinuationSettings(),
            switch_settings: SwitchSettings = SwitchSettings(), *, stability=None, events=(), stream=None,
            keep_event_states: bool = False, on_point=None) -> list[SwitchedBranch]:
@@ -171,8 +163,8 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
         for index, direction in enumerate(kernel_directions(system, point)):
             for sign in switch_settings.signs:
                 v = direction.copy().scale(sign)
-                start, attempts = None, []
-                for h in _amplitudes(switch_settings):
+                start, attempts, h = None, [], switch_settings.amplitude
+                for _ in range(1 + 2 * switch_settings.retries):
                     state, attempt = enter(system, point, v, h, settings.newton)
                     attempts.append(attempt)
                     if state is not None and not attempt.departure >= switch_settings.min_departure:
@@ -184,6 +176,9 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     if state is not None:
                         start = state
                         break
+                    # a corrector that fails is too far from the new branch (its basin shrinks with
+                    # the distance from the branch point); one that lands near the old branch too close
+                    h = h * switch_settings.grow if attempt.outcome.startswith("too close") else h / switch_settings.grow
                 if start is None:
                     raise ConvergenceError(f"could not switch at {parameter} = {point.value:.12g} along mode {index}, "
                                            f"sign {sign:+d}: " + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
@@ -203,3 +198,44 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
     finally:
         system.destroy()
     return switched
+
+
+class ConfirmedStability(StabilitySolver):
+    """A `StabilitySolver` whose changes of the unstable count are confirmed by a fresh solver.
+
+    Each eigen-solve starts from the previous one's eigenvectors. On strongly non-normal
+    problems (the granular model's scaled rows across a wide cluster) the computed eigenvalues
+    then depend on that start beyond the solver's tolerance, and an isolated spurious positive
+    eigenvalue of order one appears at single points (seen, with 12 wanted, at about one point
+    in twenty on a 1D wall-cluster branch; a fresh solver at the same state did not return it):
+    each is a false pair of branch points. So whenever the count differs from the previous
+    solve's, the state is solved again by a new StabilitySolver (SLEPc's default start) and that
+    result is kept; disagreements are counted and logged.
+    """
+
+    def __init__(self, problem, settings=None):
+        self._settings_given = () if settings is None else (settings,)
+        super().__init__(problem, *self._settings_given)
+        self._last_count = None
+        self.counts.update({"confirmations": 0, "rejected": 0})
+
+    def compute(self, keep_modes: bool = False):
+        result = super().compute(keep_modes)
+        if self._last_count is not None and result.n_unstable != self._last_count:
+            fresh = StabilitySolver(self.problem, *self._settings_given)
+            try:
+                confirmed = fresh.compute(keep_modes)
+            finally:
+                fresh.destroy()
+            self.counts["confirmations"] += 1
+            if confirmed.n_unstable != result.n_unstable:
+                self.counts["rejected"] += 1
+                log.info("unstable count %d (largest Re lambda %.4g) not confirmed by a fresh eigen-solve: %d (%.4g)",
+                         result.n_unstable, result.eigenvalues[0].real, confirmed.n_unstable,
+                         confirmed.eigenvalues[0].real)
+                result.destroy()
+                result = confirmed
+            else:
+                confirmed.destroy()
+        self._last_count = result.n_unstable
+        return result

@@ -1,0 +1,229 @@
+"""Phase-separated branches of the spatial model: a dense cluster beside a gas.
+
+They bifurcate from the homogeneous branch at its branch points (the first one, mode
+cos(pi x/L) in 1D, is where the cluster forms at one wall). `follow` switches there
+(`bifurcation.switching`: both signs, i.e. the cluster at either wall) and continues each new
+branch in f with the stability count at every point, the folds located; `rows` gives per point
+the keys of the command-line interface: f, p, eps_min, f_gas, n_unstable.
+
+The gas plateau f_gas is 1/zeta where zeta is largest, 1/(1 + eps_max): on the phase-separated
+branch the gas is the dilute end of the profile, and for domains much wider than a front it is
+the gas-side binodal of the area rule, while p tends to P* (`forms.area_rule.binodal`).
+
+Stability window. The unstable eigenvalue of the subcritical part of the branch (between the
+branch point and the fold) grows to about 0.4 at Gamma = 0.9 (thermal mass), farther from zero
+than the 6 eigenvalues nearest zero (|lambda| <= 0.7 measured); a window of 6 then loses it and
+counts 0 there (a false pair of branch points), so the eigen-analysis here asks for 12.
+
+States on the branch. `follow(..., keep_states=True)` keeps the state at every accepted point
+(1D fields are small), so that `state_at` can return the corrected state at a given f on the
+stable part of a branch, and `transfer` can carry it to another mesh (1D: nodal values
+interpolated on the dof coordinates) as the start of a Newton solve at fixed f there.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.eigen import StabilitySettings, StabilitySolver
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.events import Fold
+from bifurcation.newton import LinearSystem, State, correct
+from bifurcation.switching import ConfirmedStability, SwitchedBranch, SwitchSettings, switch
+from forms.spatial import SpatialModel
+
+__all__ = ["STABILITY", "CONTINUATION", "SWITCH", "PhaseSeparatedBranch", "first_branch_point", "follow", "rows",
+           "state_at", "transfer", "solve_at", "plateau", "coexistence"]
+
+log = logging.getLogger(__name__)
+
+STABILITY = StabilitySettings(nev=12)
+# The arclength's field part is the dof-averaged u = ln(zeta - 1), which falls by tens inside a
+# growing cluster: steps up to 1 in that norm move f by ~0.01 on the stable branch.
+CONTINUATION = ContinuationSettings(step=0.02, max_step=1.0, max_steps=600)
+SWITCH = SwitchSettings(amplitude=0.05)
+
+
+@dataclass
+class PhaseSeparatedBranch:
+    """One switched branch of the spatial model, with what the interface reports about it."""
+
+    switched: SwitchedBranch
+    rows: list[dict]
+    folds: list[dict]  # {f, p} at each located fold
+    stability_changes: list[dict]  # {f, p, n_unstable_before, n_unstable_after, at_fold, isolated_point, kind}
+    contrast: float  # the smallest eps_max/eps_min along the branch (1 on a homogeneous state)
+    states: list[State] = field(default_factory=list, repr=False)
+
+    @property
+    def branch(self):
+        return self.switched.branch
+
+    def as_record(self) -> dict:
+        s = self.switched
+        return {"mode": s.mode, "sign": s.sign, "amplitude": s.amplitude, "departure": s.departure,
+                "curvature": s.curvature, "leaves": "forwards" if s.leaves > 0 else "backwards",
+                "attempts": [vars(a) for a in s.attempts], "stop_reason": self.branch.stop_reason,
+                "points": self.rows, "folds": self.folds, "stability_changes": self.stability_changes,
+                "contrast": self.contrast}
+
+    def destroy(self) -> None:
+        for state in self.states:
+            state.destroy()
+        self.states = []
+
+
+def plateau(point) -> float:
+    """f_gas at an accepted point: 1/(1 + eps_max)."""
+    return 1.0 / (1.0 + point.observables["eps_max"])
+
+
+def rows(branch) -> list[dict]:
+    """Per point: f, p, eps_min, f_gas, n_unstable (None without stability)."""
+    return [{"f": point.parameters["f"], "p": point.functionals["p"], "eps_min": point.observables["eps_min"],
+             "f_gas": plateau(point), "n_unstable": None if point.stability is None else point.stability["n_unstable"]}
+            for point in branch.points]
+
+
+def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stability: StabilitySolver,
+                       settings: ContinuationSettings = ContinuationSettings(step=0.01, max_step=0.01)):
+    """The homogeneous branch continued in f over `bounds` from the loaded state (which should be
+    homogeneous at bounds[0]) up to its first branch point; returns (branch, point), the point's
+    state and tangent kept for switching."""
+    branch = continuation(model.problem, "f", bounds, settings, stability=stability, keep_event_states=True)
+    if not branch.branch_points:
+        raise ConvergenceError(f"no branch point on the homogeneous branch for f in {bounds}")
+    return branch, branch.branch_points[0]
+
+
+def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97),
+           settings: ContinuationSettings = CONTINUATION, switch_settings: SwitchSettings = SWITCH,
+           stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None) -> list[PhaseSeparatedBranch]:
+    """Switch at `point` and continue every new branch in f within `bounds`, with its folds, and with
+    stability: a given solver, True for a `ConfirmedStability` made here, False for none.
+
+    Raises ConvergenceError if a switched branch is not inhomogeneous at every point (it would have
+    fallen back onto the homogeneous branch): eps_max/eps_min must exceed 1 + 1e-3 h.
+    """
+    own = stability is True
+    stability = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
+    kept: list[State] = []
+    on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
+    try:
+        switched = []
+        # one branch at a time, so that each keeps its own states
+        for sign in switch_settings.signs:
+            one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
+            (branch,) = switch(model.problem, point, bounds, settings, one, stability=stability, events=[Fold()],
+                               stream=stream, on_point=on_point)
+            switched.append(_describe(branch, kept))
+            kept = []
+    finally:
+        if own:
+            stability.destroy()
+    return switched
+
+
+def _describe(switched: SwitchedBranch, states: list[State]) -> PhaseSeparatedBranch:
+    branch = switched.branch
+    table = rows(branch)
+    folds = [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
+    counts = [row["n_unstable"] for row in table]
+    # a count that differs from both neighbours at a single point, through an eigenvalue far from
+    # zero: the eigen-solve's spurious eigenvalue (see ConfirmedStability), reported but flagged
+    isolated = {i for i in range(1, len(counts) - 1)
+                if counts[i] != counts[i - 1] and counts[i] != counts[i + 1] and counts[i - 1] == counts[i + 1]}
+    changes = []
+    for bp in branch.branch_points:
+        # the count changes at a fold too (an eigenvalue crosses zero there): recognised by its place
+        at_fold = any(abs(bp.value - fold["f"]) <= 1e-8 for fold in folds)
+        suspect = bp.index in isolated or bp.index + 1 in isolated
+        changes.append({"f": bp.value, "p": bp.record["functionals"]["p"], "n_unstable_before": bp.count_before,
+                        "n_unstable_after": bp.count_after, "at_fold": at_fold, "isolated_point": suspect,
+                        "kind": "fold" if at_fold else bp.kind})
+    contrast = min(point.observables["eps_max"] / point.observables["eps_min"] for point in branch.points)
+    if not contrast > 1.0 + 1e-3 * switched.amplitude:
+        raise ConvergenceError(f"switched branch (sign {switched.sign:+d}) is homogeneous somewhere: "
+                               f"min eps_max/eps_min = {contrast:.6g}")
+    for fold in folds:
+        log.info("fold at f = %.10g, p = %.10g", fold["f"], fold["p"])
+    for change in changes:
+        log.info("unstable count %d -> %d at f = %.10g (%s)", change["n_unstable_before"], change["n_unstable_after"],
+                 change["f"], change["kind"])
+    return PhaseSeparatedBranch(switched, table, folds, changes, contrast, states)
+
+
+def state_at(model: SpatialModel, branch: PhaseSeparatedBranch, f: float) -> State:
+    """The corrected state at filling f where `branch` last crosses f after its last fold (the
+    stable cluster-plus-gas stretch of a subcritical branch); needs keep_states=True."""
+    if not branch.states:
+        raise InputError("state_at needs a branch followed with keep_states=True")
+    table = branch.rows
+    after = max((event.index for event in branch.branch.events_of("fold")), default=-1)
+    candidates = [i for i in range(after + 1, len(table) - 1) if (table[i]["f"] - f) * (table[i + 1]["f"] - f) <= 0]
+    if not candidates:
+        raise InputError(f"the branch does not cross f = {f} after its last fold")
+    i = candidates[-1]
+    weight = (f - table[i]["f"]) / (table[i + 1]["f"] - table[i]["f"])
+    guess = branch.states[i].copy().scale(1.0 - weight).axpy(weight, branch.states[i + 1])
+    return solve_at(model, guess, f)
+
+
+def solve_at(model: SpatialModel, guess: State, f: float, newton: dict | None = None) -> State:
+    """Newton at fixed f from `guess` (its p is replaced by f); the result is loaded into the model."""
+    system = LinearSystem(model.problem, "f")
+    try:
+        e_f = system.zero_state()
+        e_f.p = 1.0
+        start = State(guess.u.copy(), guess.s.copy(), f)
+        result = correct(system, start, e_f, f, **(newton or {"max_iterations": 30, "step_tolerance": 1e-12}))
+        start.destroy()
+        e_f.destroy()
+        if not result.converged:
+            raise ConvergenceError(f"Newton at f = {f}: {result.reason}")
+        system.load(result.state)
+        return result.state
+    finally:
+        system.destroy()
+
+
+def _gathered_profile(model: SpatialModel, u) -> tuple[np.ndarray, np.ndarray]:
+    """(x, u) at every dof of the (1D) mesh, sorted by x, on every rank."""
+    V = model.problem.u.function_space
+    n = V.dofmap.index_map.size_local
+    x = V.tabulate_dof_coordinates()[:n, 0]
+    values = u.getArray(readonly=True)[:n]
+    comm = model.mesh.comm
+    xs = np.concatenate(comm.allgather(x))
+    us = np.concatenate(comm.allgather(np.array(values)))
+    order = np.argsort(xs, kind="stable")
+    return xs[order], us[order]
+
+
+def transfer(source: SpatialModel, state: State, target: SpatialModel) -> State:
+    """The state of `source` on the mesh of `target` (1D, the same interval): u interpolated linearly
+    between the source's dof coordinates (u = ln(zeta - 1) is smooth through the fronts), scalars
+    and parameter copied."""
+    if source.domain.dim != 1 or target.domain.dim != 1 or source.domain.length != target.domain.length:
+        raise InputError("transfer is for states on the same 1D interval")
+    xs, us = _gathered_profile(source, state.u)
+    V = target.problem.u.function_space
+    n = V.dofmap.index_map.size_local
+    x = V.tabulate_dof_coordinates()[:n, 0]
+    u = target.problem.x.duplicate()
+    u.getArray()[:n] = np.interp(x, xs, us)
+    from petsc4py import PETSc
+
+    u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    return State(u, state.s.copy(), state.p)
+
+
+def coexistence(model: SpatialModel) -> dict:
+    """p and the gas plateau f_gas at the loaded state (global)."""
+    observables = model.problem.observables()
+    return {"p": math.exp(float(model.problem.get_scalars()[0])), "f_gas": 1.0 / (1.0 + observables["eps_max"]),
+            "eps_min": observables["eps_min"]}
