@@ -358,11 +358,22 @@ def correct(system: LinearSystem, guess: State, row: State, target: float, max_i
             return NewtonResult(x, iteration, False, str(error))
         f.destroy()
         size = system.norm(dx)
-        x.axpy(1.0, dx)
-        dx.destroy()
         if not np.isfinite(size):
+            dx.destroy()
             return NewtonResult(x, iteration, False, "non-finite Newton step")
         reference = 1.0 + system.norm(x)
+        if iteration >= 2 and previous <= math.sqrt(step_tolerance) * reference and size > previous:
+            # The steps grow again although the last one was already below sqrt(tolerance): the
+            # iteration has reached the round-off floor of the solve (seen where a wide cluster's
+            # core is weakly coupled, its u then moves by noise), and x, before this step, is as
+            # converged as it gets. J is factorised at x itself.
+            dx.destroy()
+            system.load(x)
+            reason = f"steps grew at round-off ({size / reference:.2g} after {previous / reference:.2g}): previous iterate kept"
+            log.info("Newton at %s = %.10g: %s", system.parameter, x.p, reason)
+            return NewtonResult(x, iteration, True, reason)
+        x.axpy(1.0, dx)
+        dx.destroy()
         if size <= step_tolerance * reference:
             system.load(x)
             return NewtonResult(x, iteration, True)
