@@ -56,6 +56,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_homogeneous
 	$(PYTHON) -m studies.bench_phase_diagram
 	$(PYTHON) -m studies.bench_continuation
+	$(PYTHON) -m studies.bench_switching
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)

@@ -109,22 +109,22 @@ def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97)
     Raises ConvergenceError if a switched branch is not inhomogeneous at every point (it would have
     fallen back onto the homogeneous branch): eps_max/eps_min must exceed 1 + 1e-3 h.
     """
-    own = stability is True
-    stability = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
-    kept: list[State] = []
-    on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
-    try:
-        switched = []
-        # one branch at a time, so that each keeps its own states
-        for sign in switch_settings.signs:
-            one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
-            (branch,) = switch(model.problem, point, bounds, settings, one, stability=stability, events=[Fold()],
+    switched = []
+    # one branch at a time, so that each keeps its own states and, with stability=True, its own
+    # eigen-solver (warm starts and counts do not carry over from the other branch)
+    for sign in switch_settings.signs:
+        own = stability is True
+        solver = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
+        kept: list[State] = []
+        on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
+        one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
+        try:
+            (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
                                stream=stream, on_point=on_point)
-            switched.append(_describe(branch, kept))
-            kept = []
-    finally:
-        if own:
-            stability.destroy()
+        finally:
+            if own:
+                solver.destroy()
+        switched.append(_describe(branch, kept))
     return switched
 
 
