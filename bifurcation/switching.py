@@ -16,8 +16,9 @@ direction v of the kernel:
 * the corrected point is checked to be off the old branch: its field's component along the
   field of v, relative to h, is the `departure`, 1 when the displacement is all in the mode and
   near 0 when the hyperplane is met by sliding along the old branch in the parameter. Below
-  `min_departure` h is grown, and after a corrector failure shrunk, and the switch retried (up to
-  1 + 2 `retries` attempts); every attempt is logged and kept;
+  `min_departure` h is grown, and after a corrector failure or a point beyond the parameter
+  bounds shrunk, and the switch retried (up to 1 + 2 `retries` attempts); every attempt is
+  logged and kept;
 * the new branch is continued from that point with its tangent oriented by v, i.e. away from
   the branch point: it then moves in the parameter whichever way the branch goes (backwards at a
   subcritical pitchfork), and (p_1 - p_bp)/h^2 estimates the normal form's curvature.
@@ -80,7 +81,7 @@ class SwitchSettings:
 class Attempt:
     amplitude: float
     departure: float
-    outcome: str  # "accepted", "too close to the old branch", or the corrector's failure
+    outcome: str  # "accepted", "too close to the old branch", "beyond the parameter bounds", or the corrector's failure
 
 
 @dataclass
@@ -169,7 +170,11 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     attempts.append(attempt)
                     if state is not None and not attempt.departure >= switch_settings.min_departure:
                         attempt.outcome = "too close to the old branch"
-                        state.destroy()
+                    elif state is not None and not min(bounds) <= state.p <= max(bounds):
+                        attempt.outcome = f"beyond the parameter bounds ({parameter} = {state.p:.6g})"
+                    if attempt.outcome != "accepted":
+                        if state is not None:
+                            state.destroy()
                         state = None
                     log.info("switch at %s = %.10g, mode %d, sign %+d: h = %.3g, departure %.3f: %s", parameter,
                              point.value, index, sign, h, attempt.departure, attempt.outcome)
@@ -177,7 +182,8 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                         start = state
                         break
                     # a corrector that fails is too far from the new branch (its basin shrinks with
-                    # the distance from the branch point); one that lands near the old branch too close
+                    # the distance from the branch point), as is a point beyond the bounds; one that
+                    # lands near the old branch is too close
                     h = h * switch_settings.grow if attempt.outcome.startswith("too close") else h / switch_settings.grow
                 if start is None:
                     raise ConvergenceError(f"could not switch at {parameter} = {point.value:.12g} along mode {index}, "

@@ -102,3 +102,17 @@ def test_subcritical_pitchfork_leaves_backwards_unstable(weighted):
         assert abs(root - m_c) < 1e-8
         assert abs(slope / amplitude_slope(m_c) - 1) < 1e-4
         assert b.curvature < 0
+
+
+def test_a_too_large_amplitude_is_shrunk_until_the_corrector_lands_on_the_new_branch():
+    m_c = -0.55
+    point, branches = _switched(m_c, False, amplitude=1.0)
+    for b in branches:
+        outcomes = [attempt.outcome for attempt in b.attempts]
+        assert outcomes[-1] == "accepted" and len(outcomes) > 1 and b.amplitude < 1.0
+        assert all(outcome.startswith(("corrector failed", "beyond the parameter bounds")) for outcome in outcomes[:-1])
+        assert [a.amplitude for a in b.attempts] == [2.0**-k for k in range(len(outcomes))]
+        # the first point is on the subcritical branch: m - m_c = a1^2 / (d(a1^2)/dm), to higher order
+        first = b.branch.points[0]
+        predicted = first.functionals["a1"] ** 2 / amplitude_slope(m_c)
+        assert b.leaves == -1 and abs((first.parameters["m"] - m_c) / predicted - 1) < 0.05
