@@ -24,10 +24,15 @@ direction v of the kernel:
   subcritical pitchfork), and (p_1 - p_bp)/h^2 estimates the normal form's curvature.
 
 Both signs of v give the two halves of a pitchfork (or the two sides of a transcritical
-branch). At a multiple zero eigenvalue (a disk's first mode, a square) every computed kernel
-mode is used as a direction, after orthonormalisation: these are symmetry-adapted directions
-only in so far as the eigensolver returns them so (for O(2) any direction of the kernel gives
-the same branch, rotated); branches that need a combination of modes are not sought.
+branch). At a multiple zero eigenvalue (a disk's first mode, a square) the kernel is not
+reduced: each computed kernel mode is a direction, after orthonormalisation, and for a double
+zero also their normalised sum and difference. The corrector then lands on the branch nearest
+each direction. For a square's first (cos(pi x/L), cos(pi y/L)) pair these four directions are
+its axes and its diagonals, whichever orthonormal pair the eigensolver returned (and so both
+the stripes and the mixed branches are found when the pair is one of the two); for O(2) (a
+disk's m = 1) every direction gives the same branch, rotated. Branches along other
+combinations, or at a kernel of dimension three and more beyond its computed modes, are not
+sought; duplicates are not removed.
 """
 from __future__ import annotations
 
@@ -123,6 +128,12 @@ def kernel_directions(system: LinearSystem, point) -> list[State]:
         basis.append(v)
         directions.append(v)
     t.destroy()
+    if len(directions) == 2:
+        # the two computed modes are an arbitrary orthonormal pair of the kernel; with them, their
+        # sum and difference: the axes and the diagonals of the kernel (a square's stripes and
+        # mixed modes, whichever pair the eigensolver returned)
+        a, b = directions
+        directions += [a.copy().axpy(1.0, b).scale(math.sqrt(0.5)), a.copy().axpy(-1.0, b).scale(math.sqrt(0.5))]
     return directions
 
 

@@ -67,3 +67,21 @@ def cahn_hilliard(cells: int, eps: float, m: float, length: float = 1.0, degree:
                    "mean": u / length * dx}
     return BifurcationProblem(residual, u, {"m": m_c, "eps": eps_c}, scalars={"mu": mu}, constraints=[constraint],
                               functionals=functionals, mass=w * v * dx, inner_product=w * v / length * dx)
+
+
+def cahn_hilliard_square(cells: int, eps: float, m: float, comm=MPI.COMM_WORLD) -> BifurcationProblem:
+    """The same on the unit square (P1, crossed triangles: the mesh keeps the square's symmetry),
+    where the first branch point has the double kernel cos(pi x), cos(pi y). Functionals a10 and
+    a01: the coefficients of cos(pi x) and cos(pi y) in u - m."""
+    mesh = _compat.rectangle_mesh(comm, (1.0, 1.0), (cells, cells))
+    V = _compat.function_space(mesh, ("Lagrange", 1))
+    u, v, w = fem.Function(V), ufl.TestFunction(V), ufl.TrialFunction(V)
+    constant = lambda value: fem.Constant(mesh, PETSc.ScalarType(value))
+    m_c, mu, eps_c = constant(m), constant(m**3 - m), constant(eps)
+    u.x.array[:] = m
+    x = ufl.SpatialCoordinate(mesh)
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 4})
+    residual = (eps_c**2 * ufl.inner(ufl.grad(u), ufl.grad(v)) + (u**3 - u - mu) * v) * dx
+    functionals = {"a10": 2 * (u - m_c) * ufl.cos(math.pi * x[0]) * dx, "a01": 2 * (u - m_c) * ufl.cos(math.pi * x[1]) * dx}
+    return BifurcationProblem(residual, u, {"m": m_c}, scalars={"mu": mu}, constraints=[(u - m_c) * dx],
+                              functionals=functionals, mass=w * v * dx, inner_product=w * v * dx)

@@ -48,10 +48,10 @@ def _switched(m_c: float, weighted: bool, amplitude: float = 0.01):
     return point, branches
 
 
-def _fit(branch, count=6):
+def _fit(branch, count=6, name="a1"):
     """m against a1^2 near the branch point (smooth there, unlike a1 against m), cubic:
     (m at a1 = 0, d(a1^2)/dm there)."""
-    m, a1 = branch.values("m")[:count], branch.values("a1")[:count]
+    m, a1 = branch.values("m")[:count], branch.values(name)[:count]
     c = np.polyfit(a1**2, m, 3)
     return c[-1], 1 / c[-2]
 
@@ -116,3 +116,40 @@ def test_a_too_large_amplitude_is_shrunk_until_the_corrector_lands_on_the_new_br
         first = b.branch.points[0]
         predicted = first.functionals["a1"] ** 2 / amplitude_slope(m_c)
         assert b.leaves == -1 and abs((first.parameters["m"] - m_c) / predicted - 1) < 0.05
+
+
+@pytest.mark.mpi
+def test_double_kernel_of_a_square_gives_the_stripes_and_the_mixed_branches():
+    from cahn_hilliard import cahn_hilliard_square
+
+    m_c = -0.3
+    eps = math.sqrt(1 - 3 * m_c**2) / math.pi  # (pi/L)^2 eps^2 = 1 - 3 m^2 for both cos(pi x) and cos(pi y)
+    bounds = (m_c - 0.02, m_c + 0.01)
+    problem = cahn_hilliard_square(16, eps, bounds[0])
+    stability = StabilitySolver(problem)
+    point = continuation(problem, "m", bounds, ContinuationSettings(step=0.01, max_step=0.01), stability=stability,
+                         keep_event_states=True).branch_points[0]
+    assert point.multiplicity == 2 and (point.count_before, point.count_after) == (0, 2)
+    branches = switch(problem, point, bounds, ContinuationSettings(step=0.01, max_step=0.01, max_steps=40),
+                      SwitchSettings(amplitude=0.01), stability=stability)
+    stability.destroy()
+    assert len(branches) == 8  # 2 modes, their sum and difference, both signs
+    stripes, mixed = [], []
+    for b in branches:
+        assert b.branch.stop_reason == "parameter bound" and b.departure > 0.99
+        last = b.branch.points[-1].functionals
+        a, c = abs(last["a10"]), abs(last["a01"])
+        assert max(a, c) > 0.1
+        if min(a, c) < 1e-8 * max(a, c):
+            stripes.append(b)
+        else:
+            assert abs(a - c) < 1e-8 * max(a, c)
+            mixed.append(b)
+    assert len(stripes) == 4 and len(mixed) == 4
+    for b in stripes:
+        # uniform in one direction: the 1D pitchfork, supercritical here, with its normal form (to
+        # the P1 mesh's accuracy), leaving from the located branch point
+        name = "a10" if abs(b.branch.points[-1].functionals["a10"]) > 0.1 else "a01"
+        root, slope = _fit(b.branch, name=name)
+        assert b.leaves == 1 and abs(root - point.value) < 1e-5
+        assert abs(slope / amplitude_slope(root) - 1) < 0.02
