@@ -11,9 +11,13 @@ branch the gas is the dilute end of the profile, and for domains much wider than
 the gas-side binodal of the area rule, while p tends to P* (`forms.area_rule.binodal`).
 
 Stability window. The unstable eigenvalue of the subcritical part of the branch (between the
-branch point and the fold) grows to about 0.4 at Gamma = 0.9 (thermal mass), farther from zero
+branch point and the fold) grows to about 0.8 at Gamma = 0.9 (thermal mass), farther from zero
 than the 6 eigenvalues nearest zero (|lambda| <= 0.7 measured); a window of 6 then loses it and
-counts 0 there (a false pair of branch points), so the eigen-analysis here asks for 12.
+counts 0 there (a false pair of branch points), so the eigen-analysis here asks for 12. Across
+wide clusters the eigen-solves also return, at isolated points, a spurious positive eigenvalue
+of order one; `ConfirmedStability` (a fresh solve whenever the count changes) removes most of
+them, and `stability_changes` flags the rest (`isolated_point`: a count that differs from both
+neighbours at a single point).
 
 States on the branch. `follow(..., keep_states=True)` keeps the state at every accepted point
 (1D fields are small), so that `state_at` can return the corrected state at a given f on the
@@ -45,7 +49,9 @@ STABILITY = StabilitySettings(nev=12)
 # The arclength's field part is the dof-averaged u = ln(zeta - 1), which falls by tens inside a
 # growing cluster: steps up to 1 in that norm move f by ~0.01 on the stable branch.
 CONTINUATION = ContinuationSettings(step=0.02, max_step=1.0, max_steps=600)
-SWITCH = SwitchSettings(amplitude=0.05)
+# The corrector's basin shrinks as the domain grows (the branch's curvature in f grows like L^2):
+# 0.025 is entered at L = 100; at L = 200 the retries halve it twice (logged)
+SWITCH = SwitchSettings(amplitude=0.025)
 
 
 @dataclass

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import ufl
 from dolfinx import fem
 from mpi4py import MPI

@@ -1,7 +1,5 @@
 """Phase-separated branches of the 1D spatial model (forms.phase_separated), checked against the
 area rule (forms.area_rule.binodal): a second, independent way to the coexisting P* and f_gas."""
-import math
-
 import numpy as np
 import pytest
 
