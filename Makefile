@@ -89,6 +89,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_continuation
 	$(PYTHON) -m studies.bench_spatial
 	$(PYTHON) -m studies.bench_bordered
+	$(PYTHON) -m studies.bench_switching
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)
