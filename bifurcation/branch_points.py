@@ -40,6 +40,7 @@ __all__ = ["BranchPoint", "locate_branch_point", "PITCHFORK_TOLERANCE"]
 
 log = logging.getLogger(__name__)
 PITCHFORK_TOLERANCE = 1e-3
+CROSSING_BAND = 1e-6  # relative to the largest computed |lambda|: see _crossing_value
 
 
 @dataclass
@@ -81,12 +82,16 @@ class BranchPoint:
             mode.destroy()
 
 
-def _crossing_value(stability: Stability, c_lo: int, zero: float) -> float:
+def _crossing_value(stability: Stability, c_lo: int, band: float) -> float:
+    """The crossing eigenvalue: the largest one below the band around zero where the count is c_lo
+    or less, the smallest one above it where the count is larger. Within the band (next to the
+    crossing) the exact inertia count and the computed eigenvalue may disagree on the sign of the
+    crossing eigenvalue: it is taken from either side, so that the value stays that eigenvalue."""
     values = stability.eigenvalues.real
     if stability.n_unstable <= c_lo:
-        stable = values[values <= zero]
+        stable = values[values <= band]
         return float(stable.max()) if stable.size else -math.inf
-    unstable = values[values > zero]
+    unstable = values[values > -band]
     return float(unstable.min()) if unstable.size else math.inf
 
 
@@ -103,7 +108,7 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
     eigenvalue and the state are smooth along the branch, so its error is O(bracket^2), and the
     difference between linear and quadratic interpolation of the parameter estimates it."""
     c_lo = min(before.n_unstable, after.n_unstable)
-    zero = lambda stability: solver.settings.zero_tolerance * stability.window
+    zero = lambda stability: CROSSING_BAND * stability.window
     base = system.dot(t, x)
 
     def evaluate(s, a, b):

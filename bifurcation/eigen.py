@@ -54,6 +54,7 @@ __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
+SYMMETRY_TOLERANCE = 1e-8  # relative: see StabilitySolver._symmetric
 
 
 @dataclass(frozen=True)
@@ -258,8 +259,13 @@ class StabilitySolver:
         return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber())
 
     def _symmetric(self) -> bool:
-        """J symmetric (to round-off) and each border column parallel to its constraint row."""
-        tolerance = 1e-12 * self.J.norm(PETSc.NormType.INFINITY)
+        """J symmetric and each border column parallel to its constraint row, to SYMMETRY_TOLERANCE.
+
+        Not to round-off: next to a branch point the corrector leaves noise of round-off/|lambda|
+        along the critical mode (1e-10 seen), which breaks the symmetry of a homogeneous state's
+        J at that level; the symmetric factorisation then counts the eigenvalues of J's symmetric
+        part, which differ from J's by that much, so only eigenvalues within it of zero are at stake."""
+        tolerance = SYMMETRY_TOLERANCE * self.J.norm(PETSc.NormType.INFINITY)
         if not self.J.isSymmetric(tolerance):
             return False
         for col, row in zip(self.cols, self.rows):
@@ -268,7 +274,7 @@ class StabilitySolver:
                 return False
             rest = col.copy()  # the part of the column orthogonal to the row: sin of their angle
             rest.axpy(-col.dot(row) / size, row)
-            parallel = rest.norm() <= 1e-10 * col.norm()
+            parallel = rest.norm() <= SYMMETRY_TOLERANCE * col.norm()
             rest.destroy()
             if not parallel:
                 return False

@@ -42,6 +42,11 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--max-steps", type=count(1), default=1000, metavar="N", help="at most N steps (default 1000)")
     group.add_argument("--nev", type=count(1), default=6, metavar="K",
                        help="eigenvalues computed nearest zero at every point (default 6)")
+    group = parser.add_argument_group("phase-separated branches")
+    group.add_argument("--no-switch", action="store_true",
+                       help="stop after the homogeneous branch (default: switch at its first branch point)")
+    group.add_argument("--switch-stop", type=number("0 < f < 1"), default=0.97, metavar="F",
+                       help="the switched branches are followed in f up to F (default 0.97), and down to --f-start")
     add_resume_argument(parser)
     add_model_options(parser)
 
@@ -110,7 +115,7 @@ def _run(args: argparse.Namespace) -> Report:
                                     direction=1 if args.f_stop > args.f_start else -1)
     setup = time.perf_counter() - started
     branch = continuation(problem, "f", (args.f_start, args.f_stop), settings, stability=solver,
-                          stream=None if out is None else out / STREAM, on_point=on_point, keep_event_states=False,
+                          stream=None if out is None else out / STREAM, on_point=on_point, keep_event_states=True,
                           checkpoint=checkpoint)
     points = branch.points
     homogeneous = {"f": [p.parameters["f"] for p in points], "p": [p.functionals["p"] for p in points],
@@ -147,18 +152,24 @@ def _run(args: argparse.Namespace) -> Report:
                 mode.u.copy(_compat.petsc_vector(function))
                 _compat.scatter_forward(function)
                 series.write_function(function, f"mode_{index}_{j}", 0.0)
-        bp.destroy()
     if series is not None:
         series.close()
     solver.destroy()
+    switched_started = time.perf_counter()
+    switched, profiles = _switched_branches(args, model, branch, bifurcations, out)
+    switched_seconds = time.perf_counter() - switched_started
+    for bp in branch.branch_points:
+        bp.destroy()
     seconds = branch.seconds
     total = time.perf_counter() - started
     timing = {"setup_s": setup, "assembly_s": seconds.get("assemble", 0.0) + seconds.get("eigen_assemble", 0.0),
               "factorisation_s": seconds.get("factor", 0.0), "solves_s": seconds.get("solve", 0.0),
               "eigen_s": seconds.get("eigen_eigen", 0.0), "continuation_s": seconds.get("total", 0.0)}
     timing["python_s"] = timing["continuation_s"] - sum(timing[k] for k in ("assembly_s", "factorisation_s", "solves_s", "eigen_s"))
+    timing["switched_branches_s"] = switched_seconds
     timing["total_s"] = total
-    data = {"homogeneous": homogeneous, "bifurcations": bifurcations, "branches": [],
+    data = {"homogeneous": homogeneous, "bifurcations": bifurcations, "branches": switched,
+            "binodal": _binodal(params),
             "domain": {"dim": domain.dim, "shape": domain.shape, "length": domain.length,
                        "width": domain.rect_width if domain.shape == "rectangle" else None, "cells": domain.cells,
                        "degree": domain.degree, "unknowns": problem.size() + 1, "ranks": comm.size},
@@ -171,7 +182,79 @@ def _run(args: argparse.Namespace) -> Report:
                "eigenvalues.png": lambda path: _plot_eigenvalues(data, path)}
     if modes:
         figures["modes.png"] = lambda path: _plot_modes(data, modes, path)
+    if profiles:
+        figures["profiles.png"] = lambda path: _plot_profiles(data, profiles, path)
     return Report(summary, data, figures)
+
+
+def _binodal(params) -> dict | None:
+    """P* and f_gas of the area rule at this Gamma (the reference of the phase-separated branches)."""
+    from forms.area_rule import binodal
+
+    result = binodal(params, params.gamma)
+    P, f_gas = float(result.P[0]), float(result.f_gas[0])
+    return None if not np.isfinite(P) else {"P": P, "f_gas": f_gas}
+
+
+def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dict], list]:
+    """Switch at the first branch point and follow both new branches; their records (interface
+    keys per point) and, per branch, zeta profiles (1D) or the last state (2D) for the plots."""
+    if args.no_switch or not branch.branch_points:
+        return [], []
+    first = branch.branch_points[0]
+    if first.state is None:
+        log.warning("the first branch point was restored from a checkpoint without its state: no switching "
+                    "(run again without --resume to switch)")
+        return [], []
+    from forms.phase_separated import follow
+
+    low, high = min(args.f_start, args.f_stop), max(args.switch_stop, first.value)
+    log.info("switching at the %s at f = %.10f onto the phase-separated branches (f from %g to %g)", first.kind,
+             first.value, low, high)
+    followed = follow(model, first, (low, high), keep_states=True)
+    records, profiles = [], []
+    for index, phase in enumerate(followed):
+        record = phase.as_record()
+        points = record.pop("points")
+        record.update({key: [point[key] for point in points] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
+        record["from_branch_point"] = 0
+        records.append(record)
+        for fold in phase.folds:
+            bifurcations.append({"kind": "fold", "f": fold["f"], "p": fold["p"], "branch": index, "multiplicity": 1,
+                                 "k": None})
+        profiles.append(_profiles(model, phase, out, index))
+        phase.destroy()
+    return records, profiles
+
+
+def _profiles(model, phase, out, index: int) -> list:
+    """zeta along the branch: (f, x, zeta) at up to 8 points (1D) or the last point (2D); with --out,
+    every point's zeta in branch_<index>.xdmf."""
+    from bifurcation import _compat
+
+    problem = model.problem
+    series = None
+    if out is not None:
+        from bifurcation.fields import FieldSeries
+
+        series = FieldSeries(out / f"branch_{index}.xdmf", model.mesh, {"zeta": model.zeta_expression()})
+    picks = set(np.linspace(0, len(phase.states) - 1, 8 if model.domain.dim == 1 else 1).round().astype(int).tolist())
+    if model.domain.dim == 2:
+        picks = {len(phase.states) - 1}
+    shown = []
+    for i, state in enumerate(phase.states):
+        if series is None and i not in picks:
+            continue
+        state.u.copy(_compat.petsc_vector(problem.u))
+        _compat.scatter_forward(problem.u)
+        if series is not None:
+            series.write(float(i))
+        if i in picks:
+            x, u, _ = model.gather_field(state.u)
+            shown.append((state.p, x, 1.0 + np.exp(u) if model.unknown == "log" else u))
+    if series is not None:
+        series.close()
+    return shown
 
 
 def _resolution(params, domain, f_start: float, f_stop: float) -> dict:
@@ -203,35 +286,81 @@ def _summary(data: dict, domain) -> str:
     if not data["bifurcations"]:
         lines.append("  no eigenvalue crosses zero: the homogeneous state keeps its stability")
     for b in data["bifurcations"]:
+        if b["kind"] == "fold":
+            lines.append(f"  fold of switched branch {b['branch']} at f = {b['f']:.12g}, p = {b['p']:.10g}")
+            continue
         analytic = "" if b["f_analytic"] is None else f"; dispersion relation: {b['f_analytic']:.12g}"
         lines.append(f"  {b['kind']} at f = {b['f']:.12g} (+- {b['parameter_error']:.1e}{analytic}), p = {b['p']:.10g}, "
                      f"mode {b['mode']} (k = {b['k']:.6g}), multiplicity {b['multiplicity']}, "
                      f"unstable {b['n_unstable_before']} -> {b['n_unstable_after']}")
+    for i, b in enumerate(data["branches"]):
+        lines.append(f"  switched branch {i} (sign {b['sign']:+d}, leaves {b['leaves']}): {len(b['f'])} points, f from "
+                     f"{min(b['f']):.6g} to {max(b['f']):.6g} ({b['stop_reason']}), smallest zeta - 1 = {min(b['eps_min']):.3g}")
+    if data.get("binodal") and data["branches"]:
+        lines.append(f"  area rule at this Gamma: P* = {data['binodal']['P']:.10g}, f_gas = {data['binodal']['f_gas']:.10g}")
     return "\n".join(lines)
+
+
+def _stability_styled(axes, f, p, n_unstable, color: str, label: str) -> None:
+    """One branch: stable stretches solid, unstable dashed, each drawn over the segments whose two
+    ends share the property (the convention of bifurcation diagrams)."""
+    f, p = np.asarray(f, dtype=float), np.asarray(p, dtype=float)
+    unstable = np.array([count is None or count > 0 for count in n_unstable])
+    for flag, style, which in ((False, "-", "stable"), (True, "--", "unstable")):
+        keep = np.where(unstable[:-1] == flag, 1.0, np.nan)
+        xs = np.column_stack([f[:-1], f[1:], np.full(len(f) - 1, np.nan)]).ravel()
+        ys = np.column_stack([p[:-1] * keep, p[1:] * keep, np.full(len(f) - 1, np.nan)]).ravel()
+        if np.isfinite(ys).any():
+            axes.plot(xs, ys, color=color, ls=style, lw=1.4, label=f"{label}, {which}")
 
 
 def _plot_branch(data: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(6.4, 4.4), layout="constrained")
+    figure = Figure(figsize=(6.8, 4.6), layout="constrained")
     axes = figure.subplots()
     h = data["homogeneous"]
-    f, p, unstable = np.array(h["f"]), np.array(h["p"]), np.array(h["n_unstable"]) > 0
-    # stable solid, unstable dashed, each drawn over the segments whose both ends share the property
-    for flag, style, label in ((False, "-", "homogeneous, stable"), (True, "--", "homogeneous, unstable")):
-        segment = np.where(unstable[:-1] == flag, 1.0, np.nan) * np.ones_like(f[:-1])
-        xs = np.column_stack([f[:-1], f[1:], np.full(len(f) - 1, np.nan)]).ravel()
-        ys = np.column_stack([p[:-1] * segment, p[1:] * segment, np.full(len(f) - 1, np.nan)]).ravel()
-        axes.plot(xs, ys, "C0" + style, lw=1.4, label=label)
-    for i, b in enumerate(data["bifurcations"]):
-        axes.plot([b["f"]], [b["p"]], "o" if b["kind"] == "pitchfork" else "s", color="C3", ms=5,
-                  label="branch points" if i == 0 else None)
+    _stability_styled(axes, h["f"], h["p"], h["n_unstable"], "C0", "homogeneous")
+    for i, b in enumerate(data["branches"]):
+        _stability_styled(axes, b["f"], b["p"], b["n_unstable"], f"C{i + 1}", f"switched, sign {b['sign']:+d}")
+    points = [b for b in data["bifurcations"] if b["kind"] != "fold"]
+    folds = [b for b in data["bifurcations"] if b["kind"] == "fold"]
+    if points:
+        axes.plot([b["f"] for b in points], [b["p"] for b in points], "o", color="C3", ms=5, label="branch points")
+    if folds:
+        axes.plot([b["f"] for b in folds], [b["p"] for b in folds], "^", color="k", ms=6, label="folds")
+    if data.get("binodal"):
+        axes.axhline(data["binodal"]["P"], color="0.4", lw=0.8, ls=":", label=f"area rule P* = {data['binodal']['P']:.6g}")
     axes.set_xlabel(r"filling fraction $f$")
     axes.set_ylabel(r"pressure $p$")
     d = data["domain"]
-    axes.set_title(f"{data['preset']}, $\\Gamma$ = {data['params']['gamma']:g}, {d['shape']} L = {d['length']:g}", fontsize=10)
-    axes.legend(fontsize=8)
+    axes.set_title(f"{data['preset']}, $\\Gamma$ = {data['params']['gamma']:g}, {d['shape']} L = {d['length']:g}, "
+                   f"{d['cells']} cells P{d['degree']}", fontsize=10)
+    axes.legend(fontsize=7)
     figure.savefig(path, format="png", dpi=120)
+
+
+def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6.8, 2.8 * len(profiles)), layout="constrained")
+    grid = figure.subplots(len(profiles), 1, squeeze=False)
+    for axes, shown, branch in zip(grid[:, 0], profiles, data["branches"]):
+        for f, x, zeta in shown:
+            if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
+                order = np.argsort(x[:, 0])
+                axes.semilogy(x[order, 0], zeta[order] - 1, lw=1, label=f"f = {f:.4f}")
+                axes.set_ylabel(r"$\zeta - 1$")
+                axes.set_xlabel("x")
+            else:
+                image = axes.tripcolor(x[:, 0], x[:, 1], np.log10(zeta - 1), shading="gouraud", cmap="viridis")
+                figure.colorbar(image, ax=axes, label=r"$\log_{10}(\zeta - 1)$")
+                axes.set_aspect("equal")
+                axes.set_title(f"f = {f:.4f}", fontsize=8)
+        axes.set_title(f"switched branch, sign {branch['sign']:+d} (cluster: small $\\zeta - 1$)", fontsize=9)
+        if shown and shown[0][1].shape[1] >= 1:
+            axes.legend(fontsize=6, ncol=2)
+    figure.savefig(path, format="png", dpi=110)
 
 
 def _plot_eigenvalues(data: dict, path: Path) -> None:
@@ -279,5 +408,6 @@ def _plot_modes(data: dict, modes: list, path: Path) -> None:
 
 COMMANDS = [Command("branches", "spatial problem on a mesh: homogeneous branch, its spectrum and branch points",
                     _arguments, _run,
-                    files=("branches.png", "eigenvalues.png", "modes.png", f"{STREAM} (streamed point by point)",
-                           "homogeneous.xdmf/.h5 (zeta and the critical modes, for ParaView)", "checkpoint/"))]
+                    files=("branches.png", "eigenvalues.png", "modes.png", "profiles.png", f"{STREAM} (streamed point by point)",
+                           "homogeneous.xdmf/.h5 (zeta and the critical modes, for ParaView)",
+                           "branch_<i>.xdmf/.h5 (zeta along each switched branch)", "checkpoint/"))]
