@@ -54,12 +54,31 @@ class Checkpoint:
         self.comm.barrier()
         io.write_atomic(self.folder / f"rank{self.comm.rank}-{slot}.npy", lambda path: _save_npy(path, fields))
         self.comm.barrier()
+        first = self._save_first_branch_point(branch)
         if self.comm.rank == 0:
             data = {"step": self.step, "slot": slot, "ranks": self.comm.size, "signature": self.signature,
                     "x": {"s": x.s, "p": x.p}, "t": {"s": t.s, "p": t.p}, "h": h,
-                    "values": list(values), "scale": list(scale), "branch": _branch_record(branch)}
+                    "values": list(values), "scale": list(scale), "branch": _branch_record(branch),
+                    "first_branch_point": first}
             io.write_json(self.manifest, data)
         self.comm.barrier()
+
+    def _save_first_branch_point(self, branch) -> dict | None:
+        """The first branch point's state, tangent and critical modes (what switching starts from),
+        written once, when it is found; returns their scalar parts for the manifest."""
+        points = branch.branch_points
+        if not points or points[0].state is None:
+            return None
+        point = points[0]
+        vectors = [point.state.u, point.tangent.u, *(mode.u for mode in point.modes)]
+        if not getattr(self, "_first_saved", False):
+            owned = point.state.u.getLocalSize()
+            fields = np.stack([vec.getArray(readonly=True)[:owned] for vec in vectors])
+            io.write_atomic(self.folder / f"rank{self.comm.rank}-bp0.npy", lambda path: _save_npy(path, fields))
+            self.comm.barrier()
+            self._first_saved = True
+        return {"state": {"s": point.state.s, "p": point.state.p}, "tangent": {"s": point.tangent.s, "p": point.tangent.p},
+                "modes": [{"value": [mode.value.real, mode.value.imag], "s": mode.s} for mode in point.modes]}
 
     def load(self, system):
         """(x, t, h, values, scale, branch record) from the folder; the states in `system`'s layout."""
@@ -85,7 +104,29 @@ class Checkpoint:
             u.ghostUpdate(addv=_insert(), mode=_forward())
             states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
         self.step = data["step"]
-        return states[0], states[1], data["h"], data["values"], data["scale"], data["branch"]
+        record = data["branch"]
+        record["first_branch_point"] = self._load_first_branch_point(system, data.get("first_branch_point"))
+        return states[0], states[1], data["h"], data["values"], data["scale"], record
+
+    def _load_first_branch_point(self, system, scalars: dict | None):
+        """(state, tangent, modes) of the first branch point, or None."""
+        from bifurcation.eigen import Mode
+        from bifurcation.newton import State
+
+        if scalars is None:
+            return None
+        self._first_saved = True
+        fields = np.load(self.folder / f"rank{self.comm.rank}-bp0.npy")
+        vectors = []
+        for row in fields:
+            u = system.zero_state().u
+            u.getArray()[:] = row
+            u.ghostUpdate(addv=_insert(), mode=_forward())
+            vectors.append(u)
+        make = lambda u, part: State(u, np.array(part["s"], dtype=float), part["p"])
+        modes = [Mode(complex(*mode["value"]), u, np.array(mode["s"], dtype=float))
+                 for mode, u in zip(scalars["modes"], vectors[2:])]
+        return make(vectors[0], scalars["state"]), make(vectors[1], scalars["tangent"]), modes
 
 
 def _insert():

@@ -12,7 +12,7 @@ import numpy as np
 
 from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
-from bifurcation.errors import InputError
+from bifurcation.errors import ConvergenceError, InputError
 from forms.commands import add_model_options, model_from_args
 from forms.parameters import ParameterError
 
@@ -211,10 +211,18 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
     low, high = min(args.f_start, args.f_stop), max(args.switch_stop, first.value)
     log.info("switching at the %s at f = %.10f onto the phase-separated branches (f from %g to %g)", first.kind,
              first.value, low, high)
-    followed = follow(model, first, (low, high), keep_states=True)
+    try:
+        followed = follow(model, first, (low, high), keep_states=True)
+    except ConvergenceError as error:
+        # the homogeneous branch and its branch points stand; the failure is reported, not hidden
+        log.warning("switching failed: %s", error)
+        return [{"error": str(error), "from_branch_point": 0}], []
     records, profiles = [], []
     for index, phase in enumerate(followed):
         record = phase.as_record()
+        for attempt in record["attempts"]:  # a failed attempt has no departure
+            if not math.isfinite(attempt["departure"]):
+                attempt["departure"] = None
         points = record.pop("points")
         record.update({key: [point[key] for point in points] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
         record["from_branch_point"] = 0
@@ -293,12 +301,19 @@ def _summary(data: dict, domain) -> str:
         lines.append(f"  {b['kind']} at f = {b['f']:.12g} (+- {b['parameter_error']:.1e}{analytic}), p = {b['p']:.10g}, "
                      f"mode {b['mode']} (k = {b['k']:.6g}), multiplicity {b['multiplicity']}, "
                      f"unstable {b['n_unstable_before']} -> {b['n_unstable_after']}")
-    for i, b in enumerate(data["branches"]):
+    for b in data["branches"]:
+        if "error" in b:
+            lines.append(f"  switching failed at the first branch point: {b['error']}")
+    for i, b in enumerate(_followed(data)):
         lines.append(f"  switched branch {i} (sign {b['sign']:+d}, leaves {b['leaves']}): {len(b['f'])} points, f from "
                      f"{min(b['f']):.6g} to {max(b['f']):.6g} ({b['stop_reason']}), smallest zeta - 1 = {min(b['eps_min']):.3g}")
     if data.get("binodal") and data["branches"]:
         lines.append(f"  area rule at this Gamma: P* = {data['binodal']['P']:.10g}, f_gas = {data['binodal']['f_gas']:.10g}")
     return "\n".join(lines)
+
+
+def _followed(data: dict) -> list[dict]:
+    return [b for b in data["branches"] if "error" not in b]
 
 
 def _stability_styled(axes, f, p, n_unstable, color: str, label: str) -> None:
@@ -321,7 +336,7 @@ def _plot_branch(data: dict, path: Path) -> None:
     axes = figure.subplots()
     h = data["homogeneous"]
     _stability_styled(axes, h["f"], h["p"], h["n_unstable"], "C0", "homogeneous")
-    for i, b in enumerate(data["branches"]):
+    for i, b in enumerate(_followed(data)):
         _stability_styled(axes, b["f"], b["p"], b["n_unstable"], f"C{i + 1}", f"switched, sign {b['sign']:+d}")
     points = [b for b in data["bifurcations"] if b["kind"] != "fold"]
     folds = [b for b in data["bifurcations"] if b["kind"] == "fold"]
@@ -345,7 +360,7 @@ def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
 
     figure = Figure(figsize=(6.8, 2.8 * len(profiles)), layout="constrained")
     grid = figure.subplots(len(profiles), 1, squeeze=False)
-    for axes, shown, branch in zip(grid[:, 0], profiles, data["branches"]):
+    for axes, shown, branch in zip(grid[:, 0], profiles, _followed(data)):
         for f, x, zeta in shown:
             if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
                 order = np.argsort(x[:, 0])

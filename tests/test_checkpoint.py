@@ -26,12 +26,6 @@ def _run(*args, check=True):
     return done
 
 
-def _points(stream):
-    if not stream.exists():
-        return 0
-    return sum(1 for line in stream.read_text().splitlines() if line.startswith('{"type": "point"'))
-
-
 def test_killed_branches_run_resumes_to_the_uninterrupted_result(tmp_path):
     whole = tmp_path / "whole"
     _run(*BRANCHES, "--out", str(whole))
@@ -42,7 +36,10 @@ def test_killed_branches_run_resumes_to_the_uninterrupted_result(tmp_path):
     process = subprocess.Popen(_command(*BRANCHES, "--out", str(killed)), cwd=ROOT, env=run_env(),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
-    while _points(killed / "branches.jsonl") < 25 and process.poll() is None and time.monotonic() < deadline:
+    # killed after the first branch point: the resumed run must switch there from what the checkpoint kept
+    stream_file = killed / "branches.jsonl"
+    while (not stream_file.exists() or '"type": "branch_point"' not in stream_file.read_text()) \
+            and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     assert process.poll() is None, "the run ended before it could be killed"
     os.kill(process.pid, signal.SIGKILL)
@@ -59,6 +56,10 @@ def test_killed_branches_run_resumes_to_the_uninterrupted_result(tmp_path):
     assert [b["kind"] for b in resumed["bifurcations"]] == [b["kind"] for b in expected["bifurcations"]]
     assert np.allclose([b["f"] for b in resumed["bifurcations"]], [b["f"] for b in expected["bifurcations"]],
                        rtol=0, atol=1e-10)
+    assert len(resumed["branches"]) == len(expected["branches"]) == 2  # switched from the restored branch point
+    for again, once in zip(resumed["branches"], expected["branches"]):
+        assert np.allclose(again["p"], once["p"], rtol=1e-8) and again["folds"] and once["folds"]
+        assert abs(again["folds"][0]["f"] - once["folds"][0]["f"]) < 1e-9
     stream = [json.loads(line) for line in (killed / "branches.jsonl").read_text().splitlines()]
     assert sum(record["type"] == "point" for record in stream) == len(expected["homogeneous"]["f"])
 

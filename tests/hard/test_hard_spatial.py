@@ -17,7 +17,8 @@ def _branches(*args):
 def test_box_of_1e4_diameters_next_to_the_bulk_spinodal():
     # The first mode turns unstable 8e-8 beyond the bulk spinodal, where J's uniform mode is
     # singular and the low eigenvalues are ~1e-6: the branch point still lands on the dispersion relation.
-    data, _ = _branches("--length", "1e4", "--cells", "4000", "--f-start", "0.8097929", "--f-stop", "0.8097932", "--quiet")
+    data, _ = _branches("--length", "1e4", "--cells", "4000", "--f-start", "0.8097929", "--f-stop", "0.8097932", "--quiet",
+                        "--no-switch")
     first = data["bifurcations"][0]
     assert (first["kind"], first["mode"], first["multiplicity"]) == ("pitchfork", "cos(1 pi x/L)", 1)
     assert abs(first["f"] - first["f_analytic"]) < 1e-10 and first["parameter_error"] < 1e-10
