@@ -109,7 +109,11 @@ class BorderedSystem(Protocol):
 
     A system holds a problem at loaded values, the extended unknowns x = (u, s, p) as `State`s
     (s: the m scalar unknowns the engine sees, p: the continued parameter), and solves the
-    bordered Jacobian of (F, G) extended by one row.
+    bordered Jacobian of (F, G) extended by one row. `LinearSystem` is the engine's; fold
+    curves (`fold_curve.FoldSystem`) build another on a LinearSystem's assembled pieces (`A`,
+    `cols`, `G_u`, `D`) with their own `BorderedSolver`s, whose transposed solves give left
+    null vectors. Optional: `accepted()`, called at every accepted point if a system has it.
+    `parameter_sensitivity` is needed only by `events.SensitivityZero` (FoldSystem has none).
     """
 
     problem: BifurcationProblem

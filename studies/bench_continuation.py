@@ -1,8 +1,8 @@
 """Benchmark: the continuation engine on Bratu against the loop a FEniCSx user writes by hand.
 
 Cases: 1D Bratu with 1e3, 1e4 and 1e5 P1 cells, 2D Bratu on a 256 x 256 triangulated square.
-For each case the engine runs pseudo-arclength steps from lambda = 0 (default solvers: PETSc's
-LU with RCM ordering in 1D, MUMPS in 2D; the first point, which includes the JIT and the
+For each case the engine runs pseudo-arclength steps from lambda = 0 (default solvers for the
+whole bordered matrix: KLU in 1D, MUMPS in 2D; the first point, which includes the JIT and the
 symbolic factorisation, is not counted). Printed per case: milliseconds per accepted step,
 Newton iterations per step, milliseconds per Newton iteration, and the share of the step
 spent inside dolfinx/PETSc (assembly, factorisation, solves) against Python.
