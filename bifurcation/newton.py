@@ -8,9 +8,10 @@ The extended systems of continuation have the form
 
 J is singular where the bordered matrix M is not: at a fold of the field alone, at the bulk
 spinodal of a spatial homogeneous branch (the uniform mode), at branch points. Block elimination
-on a factorisation of J loses digits there (8e-2 relative on a Neumann problem with 100 cells,
-refinement steps converge slowly and not at all on 1e5 cells), and MUMPS refuses an exactly
-singular J under MPI (studies/bench_bordered.py, docs/engine.md). So M is assembled whole
+on a factorisation of J loses digits there (4e-2 relative on a Neumann problem with 1e3 cells;
+refinement steps converge at a rate that degrades with the mesh and stall at 2e-8 on 1e5
+cells), and MUMPS may refuse an exactly singular J under MPI (studies/bench_bordered.py,
+docs/engine.md). So M is assembled whole
 (`bordered.BorderedMatrix`; the fill-reducing ordering puts its k dense rows and columns last,
 O(n k) fill) and factorised by an LU that pivots: KLU (SuiteSparse) for 1D meshes in serial,
 MUMPS otherwise. Serial systems of at most 64 field dofs (0D problems on one cell) are solved
@@ -180,7 +181,7 @@ class BorderedSolver:
         comm = J.getComm()
         self.dense = comm.size == 1 and J.getSize()[0] <= DENSE_LIMIT
         self.ksp = linear_solver(comm, prefix, tdim)
-        self.matrix = None if self.dense else BorderedMatrix(J, k)
+        self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
         self._M = self._rhs = self._out = None
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
@@ -197,13 +198,14 @@ class BorderedSolver:
             M[n:, n:] = D
             self._M = M
         else:
+            if self.matrix is None:
+                self.matrix = BorderedMatrix(self.J, self.k)
+                self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
             try:
                 self.ksp.setUp()
             except PETSc.Error as error:
                 raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
-            if self._rhs is None:
-                self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
         self.counts["factor"] += 1
         self.seconds["factor"] += time.perf_counter() - started
 

@@ -43,16 +43,19 @@ def test_cusp_normal_form():
     assert abs(lam[-1] + 2 * (2 / 3) ** 1.5) < 1e-12
 
 
-def test_bratu_fold_curve_matches_one_parameter_folds():
+@pytest.mark.mpi
+@pytest.mark.parametrize("cells", [60, 200])
+def test_bratu_fold_curve_matches_one_parameter_folds(cells):
     # Fold curve of u'' + lambda exp(u) + mu = 0 from mu = 0 to the bound mu = 0.5, against the
-    # fold located by one-parameter continuation in lambda at mu = 0.5 (a second method).
-    problem = bratu_problem(60, lam=1.0, mu=0.0)
+    # fold located by one-parameter continuation in lambda at mu = 0.5 (a second method). J is
+    # singular along the curve; 60 cells take the dense path in serial, 200 the whole bordered matrix.
+    problem = bratu_problem(cells, lam=1.0, mu=0.0)
     fold = continuation(problem, "lambda", (0.5, 4.0), ContinuationSettings(step=0.1), events=[Fold()],
                         keep_event_states=True).events_of("fold")[0]
     curve = fold_curve(problem, fold, "mu", (0.0, 0.5), FOLD_SETTINGS)
     assert curve.stop_reason == "parameter bound" and curve.values("mu")[-1] == 0.5
-    at_half = bratu_problem(60, lam=0.5, mu=0.5)
-    direct = continuation(at_half, "lambda", (0.0, 4.0), ContinuationSettings(step=0.1), events=[Fold()]).events_of("fold")
+    at_half = bratu_problem(cells, lam=0.5, mu=0.5)
+    direct = continuation(at_half, "lambda", (0.3, 4.0), ContinuationSettings(step=0.1), events=[Fold()]).events_of("fold")
     assert abs(curve.values("lambda")[-1] - direct[0].value) < 1e-9
     assert np.all(np.diff(curve.values("lambda")) < 0)  # a uniform source lowers the fold
     assert not curve.events_of("cusp")
