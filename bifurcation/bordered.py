@@ -10,8 +10,10 @@ border rows and columns are ordered last by its fill-reducing ordering, so they 
 
 Layout: field rows and columns keep their global numbers 0..n-1; the k border unknowns are
 n..n+k-1, owned by the last rank. A vector of M is [this rank's owned field dofs | the k border
-values on the last rank]. M is a MatNest of the four blocks converted to AIJ; the conversion
-reuses M's storage on every update, so the pattern is allocated once. The border rows are set
+values on the last rank]. M is a MatNest of the four blocks converted to AIJ, into a staging
+matrix whose values are then copied into M (same pattern): under MPI a conversion into M itself
+marks its pattern as new, and the LU would redo its symbolic factorisation (MUMPS's analysis) at
+every update (measured on 2 ranks). The border rows are set
 as the columns of C (n x k, like B) and transposed: inserting k dense rows of length n entry by
 entry costs more than assembling J (measured, 1e5 dofs).
 """
@@ -45,6 +47,7 @@ class BorderedMatrix:
         self.C = PETSc.Mat()
         self.mat: PETSc.Mat | None = None
         self._nest, self._J = None, None
+        self._staging = PETSc.Mat()
         self._owned = np.arange(self.start, self.start + n_local, dtype=PETSc.IntType)
 
     def update(self, J: PETSc.Mat, cols: Sequence[PETSc.Vec] = (), rows: Sequence[PETSc.Vec] = (),
@@ -70,10 +73,12 @@ class BorderedMatrix:
             if self._nest is not None:
                 self._nest.destroy()
             self._nest, self._J = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm), J
+        # petsc4py converts in place without `out`: the staging matrix would be the nest itself
+        self._nest.convert("aij", out=self._staging)
         if self.mat is None:
-            # petsc4py converts in place without `out`: M would be the nest itself
-            self.mat = PETSc.Mat()
-        self._nest.convert("aij", out=self.mat)
+            self.mat = self._staging.duplicate(copy=True)
+        else:
+            self._staging.copy(self.mat, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         return self.mat
 
     def vector(self) -> PETSc.Vec:
@@ -104,6 +109,6 @@ class BorderedMatrix:
         return np.asarray(self.comm.tompi4py().bcast(border, root=self.border_owner), dtype=float)
 
     def destroy(self) -> None:
-        for block in (self._nest, self.B, self.C_columns, self.C, self.D, self.mat):
+        for block in (self._nest, self.B, self.C_columns, self.C, self.D, self._staging, self.mat):
             if block is not None:
                 block.destroy()
