@@ -10,10 +10,11 @@ border rows and columns are ordered last by its fill-reducing ordering, so they 
 
 Layout: field rows and columns keep their global numbers 0..n-1; the k border unknowns are
 n..n+k-1, owned by the last rank. A vector of M is [this rank's owned field dofs | the k border
-values on the last rank]. M is a MatNest of the four blocks converted to AIJ, into a staging
-matrix whose values are then copied into M (same pattern): under MPI a conversion into M itself
-marks its pattern as new, and the LU would redo its symbolic factorisation (MUMPS's analysis) at
-every update (measured on 2 ranks). The border rows are set
+values on the last rank]. M is a MatNest of the four blocks converted to AIJ. Under MPI the
+conversion goes into a staging matrix whose values are then copied into M (same pattern): a
+conversion into M itself marks its pattern as new there, and the LU would redo its symbolic
+factorisation (MUMPS's analysis) at every update (measured on 2 ranks); in serial it does not,
+and M is converted into directly. The border rows are set
 as the columns of C (n x k, like B) and transposed: inserting k dense rows of length n entry by
 entry costs more than assembling J (measured, 1e5 dofs).
 """
@@ -73,7 +74,12 @@ class BorderedMatrix:
             if self._nest is not None:
                 self._nest.destroy()
             self._nest, self._J = PETSc.Mat().createNest([[J, self.B], [self.C, self.D]], comm=self.comm), J
-        # petsc4py converts in place without `out`: the staging matrix would be the nest itself
+        # petsc4py converts in place without `out`: the target would be the nest itself
+        if self.comm.size == 1:  # a serial conversion keeps M's pattern: no staging copy (2-4 ms at 1e5 dofs)
+            if self.mat is None:
+                self.mat = PETSc.Mat()
+            self._nest.convert("aij", out=self.mat)
+            return self.mat
         self._nest.convert("aij", out=self._staging)
         if self.mat is None:
             self.mat = self._staging.duplicate(copy=True)
