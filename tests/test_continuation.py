@@ -42,7 +42,8 @@ def test_parameter_derivative_is_exact():
 
 
 def test_bordered_solve_against_a_dense_solve():
-    # Block elimination with one factorisation of J against numpy on the assembled bordered matrix.
+    # The dense path (13 dofs) against numpy on the bordered matrix built here; tests/test_bordered.py
+    # checks the whole-matrix path on larger problems.
     problem = bratu_problem(12, lam=2.0)
     problem.u.interpolate(lambda x: x[0] * (1 - x[0]))
     system = LinearSystem(problem, "lambda")
