@@ -14,9 +14,18 @@ from petsc4py import PETSc
 from bifurcation import _compat
 from bifurcation.problem import BifurcationProblem
 
-__all__ = ["bratu_problem", "LAMBDA_1D"]
+__all__ = ["bratu_problem", "unit_domain", "LAMBDA_1D"]
 
 LAMBDA_1D = 3.513830719125161  # fold of 1D Bratu on (0, 1), from the exact solution
+
+
+def unit_domain(cells: int, dim: int, degree: int, comm):
+    """The unit interval (dim 1, `cells` cells) or square (dim 2, cells x cells triangles) and P`degree` on it."""
+    if dim == 1:
+        domain = _compat.interval_mesh(comm, cells, 1.0)
+    else:
+        domain = _compat.rectangle_mesh(comm, (1.0, 1.0), (cells, cells), diagonal="right")
+    return domain, _compat.function_space(domain, ("Lagrange", degree))
 
 
 def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD, lam: float = 0.0,
@@ -26,11 +35,7 @@ def bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD
     With `mu`, a second parameter: u'' + lambda exp(u) + mu = 0 (a uniform source), for fold curves.
     Functionals: `u_mean` = int u dx and `u_l2sq` = int u^2 dx.
     """
-    if dim == 1:
-        domain = mesh.create_unit_interval(comm, cells)
-    else:
-        domain = mesh.create_unit_square(comm, cells, cells, mesh.CellType.triangle)
-    V = _compat.function_space(domain, ("Lagrange", degree))
+    domain, V = unit_domain(cells, dim, degree, comm)
     u, v = fem.Function(V), ufl.TestFunction(V)
     lam_c = fem.Constant(domain, PETSc.ScalarType(lam))
     F = (ufl.inner(ufl.grad(u), ufl.grad(v)) - lam_c * ufl.exp(u) * v) * ufl.dx

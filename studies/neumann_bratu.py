@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 import ufl
-from dolfinx import fem, mesh
+from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from bifurcation import _compat
 from bifurcation.problem import BifurcationProblem
+from studies.bratu import unit_domain
 
 __all__ = ["neumann_bratu_problem"]
 
@@ -27,11 +27,7 @@ __all__ = ["neumann_bratu_problem"]
 def neumann_bratu_problem(cells: int, dim: int = 1, degree: int = 1, comm=MPI.COMM_WORLD, lam: float = 0.0,
                           mean: float = 0.5) -> BifurcationProblem:
     """The problem at its uniform solution u = mean, P = lambda exp(mean) (`cells` per side in 2D)."""
-    if dim == 1:
-        domain = mesh.create_unit_interval(comm, cells)
-    else:
-        domain = mesh.create_unit_square(comm, cells, cells, mesh.CellType.triangle)
-    V = _compat.function_space(domain, ("Lagrange", degree))
+    domain, V = unit_domain(cells, dim, degree, comm)
     u, v = fem.Function(V), ufl.TestFunction(V)
     u.x.array[:] = mean
     lam_c = fem.Constant(domain, PETSc.ScalarType(lam))
