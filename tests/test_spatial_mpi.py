@@ -19,10 +19,22 @@ def _branches(ranks: int, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-@pytest.mark.parametrize("args", [("--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84"),
-                                  ("--dim", "2", "--length", "16", "--cells", "16", "--f-start", "0.82", "--f-stop", "0.86")])
+@pytest.mark.parametrize("args", [("--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84",
+                                   "--switch-stop", "0.88"),
+                                  ("--dim", "2", "--length", "16", "--cells", "16", "--f-start", "0.82", "--f-stop", "0.86",
+                                   "--no-switch")])
 def test_branch_points_are_the_same_on_1_2_3_ranks(args):
     runs = [_branches(ranks, *args) for ranks in (1, 2, 3)]
+    if "--no-switch" not in args:  # the switched branches too: the same points
+        switched = [run["branches"] for run in runs]
+        assert all(len(branches) == 2 and all("error" not in b for b in branches) for branches in switched)
+        for half in range(2):
+            lengths = {len(branches[half]["p"]) for branches in switched}
+            assert len(lengths) == 1 and lengths.pop() > 3
+            pressures = np.array([branches[half]["p"] for branches in switched])
+            fillings = np.array([branches[half]["f"] for branches in switched])
+            assert np.ptp(pressures, axis=0).max() < 1e-8 * pressures.max()
+            assert np.ptp(fillings, axis=0).max() < 1e-9
     assert [run["domain"]["ranks"] for run in runs] == [1, 2, 3]
     found = [[(b["kind"], b["multiplicity"]) for b in run["bifurcations"]] for run in runs]
     assert found[0] and found.count(found[0]) == 3
