@@ -129,12 +129,29 @@ def kernel_directions(system: LinearSystem, point) -> list[State]:
         directions.append(v)
     t.destroy()
     if len(directions) == 2:
-        # the two computed modes are an arbitrary orthonormal pair of the kernel; with them, their
-        # sum and difference: the axes and the diagonals of the kernel (a square's stripes and
-        # mixed modes, whichever pair the eigensolver returned)
-        a, b = directions
-        directions += [a.copy().axpy(1.0, b).scale(math.sqrt(0.5)), a.copy().axpy(-1.0, b).scale(math.sqrt(0.5))]
+        # The two computed modes are an arbitrary orthonormal pair of the kernel (which pair depends
+        # on the partition and the SLEPc release). Rotated to extremise the quartic moment sum v^4,
+        # they become the pair a symmetry of the kernel singles out (a square's axes or diagonals,
+        # whatever the solver returned); with their sum and difference, the other pair.
+        a, b = _canonical_pair(system, *directions)
+        directions = [a, b, a.copy().axpy(1.0, b).scale(math.sqrt(0.5)), a.copy().axpy(-1.0, b).scale(math.sqrt(0.5))]
     return directions
+
+
+def _canonical_pair(system, a: State, b: State) -> tuple[State, State]:
+    """(a, b) rotated by the angle that maximises sum_i v_i^4 over v = cos(t) a + sin(t) b (dofs,
+    summed over ranks): a definite choice within a two-dimensional kernel, up to its symmetries."""
+    x, y = a.u.getArray(readonly=True), b.u.getArray(readonly=True)
+    comm = system.problem.comm
+    moments = [comm.allreduce(float(np.sum(x ** (4 - k) * y ** k))) for k in range(5)]
+    binomial = [1, 4, 6, 4, 1]
+    angles = np.linspace(0.0, math.pi, 1440, endpoint=False)  # v and -v have the same moment
+    quartic = sum(c * m * np.cos(angles) ** (4 - k) * np.sin(angles) ** k
+                  for k, (c, m) in enumerate(zip(binomial, moments)))
+    t = float(angles[int(np.argmax(np.round(quartic, 12)))])
+    first = a.copy().scale(math.cos(t)).axpy(math.sin(t), b)
+    second = a.copy().scale(-math.sin(t)).axpy(math.cos(t), b)
+    return first, second
 
 
 def departure(system: LinearSystem, x: State, origin: State, v: State, h: float) -> float:

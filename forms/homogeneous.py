@@ -268,7 +268,7 @@ def bracketed_in_gamma(function, lo, hi, xtol: float, gamma: np.ndarray, what: s
         return bracketed_roots(function, lo, hi, xtol=xtol)
     except ConvergenceError as error:
         point = re.search(r"\(point (\d+)\)", str(error))
-        where = f" at gamma = {gamma[int(point.group(1))]!r}" if point else ""
+        where = f" at gamma = {float(gamma[int(point.group(1))])!r}" if point else ""
         raise ConvergenceError(f"{what}{where} ({error})") from None
 
 

@@ -118,9 +118,7 @@ def test_a_too_large_amplitude_is_shrunk_until_the_corrector_lands_on_the_new_br
         assert b.leaves == -1 and abs((first.parameters["m"] - m_c) / predicted - 1) < 0.05
 
 
-# Serial only: the basis of a double kernel that the eigen-solver returns is any rotation within it,
-# and on 2 ranks it was seen rotated so far that the "mode" directions led to stripes too (8 stripes,
-# no mixed branch): the directions are symmetry-adapted only where the computed basis is.
+@pytest.mark.mpi
 def test_double_kernel_of_a_square_gives_the_stripes_and_the_mixed_branches():
     from cahn_hilliard import cahn_hilliard_square
 
