@@ -32,3 +32,32 @@ def test_fronts_too_thin_for_the_mesh_give_a_warning_and_the_resolved_modes_stay
     assert data["resolution"]["cells_per_wavelength"] < 10
     first = data["bifurcations"][0]  # the longest mode is resolved: its branch point is right
     assert first["mode"] == "cos(1 pi x/L)" and abs(first["f"] - first["f_analytic"]) < 1e-5
+
+
+def test_cluster_core_below_1e_minus_100_decays_as_the_close_packing_limit_says():
+    # L = 200 to f = 0.97: the cluster at the wall grows to ~180 diameters and zeta - 1 at its
+    # core falls below 1e-100, exact and positive. Inside it eps ~ exp(-x/ell) with, from the
+    # equation near zeta = 1 (F ~ F0 eps^-1/2, Phi ~ Phi0 eps^1/2 at P*), ell = sqrt(F0 / (2 Phi0));
+    # the cluster's width grows by L/(1 - f_gas) per unit f, so d ln(eps_min)/df = -L/((1 - f_gas) ell).
+    import numpy as np
+
+    from forms import closures as cl
+    from forms.area_rule import binodal
+    from forms.parameters import preset
+
+    L = 200.0
+    data, _ = _branches("--length", str(L), "--cells", "400", "--f-start", "0.66", "--f-stop", "0.815",
+                        "--switch-stop", "0.97", "--quiet")
+    params = preset("fig3")
+    coexistence = binodal(params, params.gamma)
+    P, f_gas = float(coexistence.P[0]), float(coexistence.f_gas[0])
+    k = cl.Coefficients.from_parameters(params, params.gamma)
+    eps = 1e-60
+    ell = np.sqrt(cl.flux_coefficient(eps, P, k) * np.sqrt(eps) / (2 * cl.source(eps, P, k) / np.sqrt(eps)))
+    for branch in data["branches"]:
+        f, eps_min, unstable = (np.array(branch[key], dtype=float) for key in ("f", "eps_min", "n_unstable"))
+        assert 0 < eps_min.min() < 1e-100 and np.all(np.isfinite(eps_min))
+        wide = (f > 0.85) & (unstable == 0)
+        slope, offset = np.polyfit(f[wide], np.log(eps_min[wide]), 1)
+        assert np.abs(np.log(eps_min[wide]) - (slope * f[wide] + offset)).max() < 1e-4 * np.ptp(np.log(eps_min[wide]))
+        assert abs(slope / (-L / ((1 - f_gas) * ell)) - 1) < 1e-3
