@@ -31,7 +31,7 @@ from petsc4py import PETSc
 from ufl.algorithms.map_integrands import map_integrands
 
 from bifurcation import _compat
-from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, run
+from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, drive
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
 from bifurcation.newton import BorderedSolver, LinearSystem, State, same_state
@@ -246,13 +246,5 @@ def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds:
     t = fold.tangent  # at a fold the tangent is the null vector of A (its parameter part vanishes)
     system.set_borders((t.u, t.s), (t.u, t.s))
     system.load(x)
-    writer = JsonLines(stream)
-    branch = Branch(parameter)
-    try:
-        run(system, branch, (lo, hi), settings, list(events if events is not None else [Cusp()]), writer, False)
-    finally:
-        branch.counts, branch.seconds = dict(system.counts), dict(system.seconds)
-        writer.write({"type": "end", "stop_reason": branch.stop_reason or "error", "points": len(branch.points)})
-        writer.close()
-        system.destroy()
-    return branch
+    return drive(system, Branch(parameter), (lo, hi), settings, list(events if events is not None else [Cusp()]),
+                 JsonLines(stream), False)
