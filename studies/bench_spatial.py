@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     data = {"work_precision": work_precision(args.quick)}
     sizes = [("1D, 1e3 cells", Domain(1, "interval", 250.0, None, 1000, 1)),
              ("1D, 1e5 cells", Domain(1, "interval", 25000.0, None, 100000, 1)),
-             ("2D rectangle, ~1e5 unknowns", Domain(2, "rectangle", 60.0, None, 180 if args.quick else 520, 1))]
+             ("2D rectangle, ~1e5 unknowns", Domain(2, "rectangle", 60.0, None, 180 if args.quick else 400, 1))]
     data["cost"] = {}
     for name, domain in sizes[:2] if args.quick else sizes:
         row = data["cost"][name] = cost(domain)
