@@ -47,7 +47,7 @@ from slepc4py import SLEPc
 from bifurcation import _compat
 from bifurcation.bordered import BorderedMatrix
 from bifurcation.errors import ConvergenceError, InputError
-from bifurcation.newton import assemble_into, global_scalar
+from bifurcation.newton import assemble_into, default_option, global_scalar
 from bifurcation.problem import BifurcationProblem, diff_constant
 
 __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
@@ -151,14 +151,14 @@ class StabilitySolver:
         # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
         # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
         for role in ("st_", "inertia_"):
-            _default_option(f"{settings.prefix}{role}mat_mumps_icntl_14", 100)
+            default_option(f"{settings.prefix}{role}mat_mumps_icntl_14", 100)
             # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
             # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
-            _default_option(f"{settings.prefix}{role}mat_mumps_icntl_7", 6)
+            default_option(f"{settings.prefix}{role}mat_mumps_icntl_7", 6)
         # MUMPS reports the inertia only with null-pivot detection (K is exactly singular at branch
         # points) and, in parallel, without ScaLAPACK at the root front
-        _default_option(f"{settings.prefix}inertia_mat_mumps_icntl_24", 1)
-        _default_option(f"{settings.prefix}inertia_mat_mumps_icntl_13", 1)
+        default_option(f"{settings.prefix}inertia_mat_mumps_icntl_24", 1)
+        default_option(f"{settings.prefix}inertia_mat_mumps_icntl_13", 1)
         self.eps = SLEPc.EPS().create(problem.comm)
         self.eps.setOptionsPrefix(settings.prefix)
         self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
@@ -357,13 +357,6 @@ class StabilitySolver:
                 obj.destroy()
         self.A.destroy()
         self.B.destroy()
-
-
-def _default_option(name: str, value) -> None:
-    """Set a PETSc option unless the user did (command line or PETSC_OPTIONS)."""
-    options = PETSc.Options()
-    if not options.hasName(name):
-        options.setValue(name, value)
 
 
 def second_variation_forms(problem: BifurcationProblem):

@@ -53,13 +53,16 @@ DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense border
 def default_solver(comm, tdim: int) -> dict:
     """The direct solver chosen by structure: {'pc_factor_mat_solver_type': ..., 'pc_factor_mat_ordering_type': ...}.
 
-    Every choice but the last pivots. PETSc's own LU does not, and is the choice only where
-    neither KLU nor MUMPS is installed.
+    Every choice but the last pivots. MUMPS, with the QAMD ordering (set in `linear_solver`),
+    which recognises the border's quasi-dense rows and orders them last. KLU pivots by partial
+    pivoting across the dense border rows, which can fill the factor completely: on the granular
+    1D problem at 2e4 cells a KLU factorisation took 28 s, MUMPS with QAMD 0.05 s; it is the choice
+    only without MUMPS, and PETSc's own LU, which does not pivot, only without either.
     """
-    if comm.size == 1 and tdim <= 1 and PETSc.Sys.hasExternalPackage("suitesparse"):
-        return {"pc_factor_mat_solver_type": "klu"}
     if PETSc.Sys.hasExternalPackage("mumps"):
         return {"pc_factor_mat_solver_type": "mumps"}
+    if comm.size == 1 and tdim <= 1 and PETSc.Sys.hasExternalPackage("suitesparse"):
+        return {"pc_factor_mat_solver_type": "klu"}
     return {"pc_factor_mat_solver_type": "petsc", "pc_factor_mat_ordering_type": "nd"}
 
 
@@ -74,8 +77,16 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     pc.setFactorSolverType(choice["pc_factor_mat_solver_type"])
     if "pc_factor_mat_ordering_type" in choice:
         pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
+    default_option(f"{prefix}mat_mumps_icntl_7", 6)  # QAMD: see default_solver
     ksp.setFromOptions()
     return ksp
+
+
+def default_option(name: str, value) -> None:
+    """Set a PETSc option unless the user did (command line or PETSC_OPTIONS)."""
+    options = PETSc.Options()
+    if not options.hasName(name):
+        options.setValue(name, value)
 
 
 class State:
