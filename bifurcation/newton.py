@@ -78,6 +78,9 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     if "pc_factor_mat_ordering_type" in choice:
         pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
     default_option(f"{prefix}mat_mumps_icntl_7", 6)  # QAMD: see default_solver
+    # MUMPS sizes its workspace from the analysis; pivoting off the diagonal in the border's zero
+    # block can outgrow that estimate (INFOG(1) = -9, seen next to the bulk spinodal at L = 800)
+    default_option(f"{prefix}mat_mumps_icntl_14", 100)
     ksp.setFromOptions()
     return ksp
 

@@ -236,7 +236,7 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
 
 
 def _profiles(model, phase, out, index: int) -> list:
-    """zeta along the branch: (f, x, zeta) at up to 8 points (1D) or the last point (2D); with --out,
+    """zeta - 1 along the branch: (f, x, zeta - 1) at up to 8 points (1D) or the last point (2D); with --out,
     every point's zeta in branch_<index>.xdmf."""
     from bifurcation import _compat
 
@@ -259,7 +259,7 @@ def _profiles(model, phase, out, index: int) -> list:
             series.write(float(i))
         if i in picks:
             x, u, _ = model.gather_field(state.u)
-            shown.append((state.p, x, 1.0 + np.exp(u) if model.unknown == "log" else u))
+            shown.append((state.p, x, np.exp(u) if model.unknown == "log" else u - 1.0))  # zeta - 1, exact
     if series is not None:
         series.close()
     return shown
@@ -361,14 +361,14 @@ def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
     figure = Figure(figsize=(6.8, 2.8 * len(profiles)), layout="constrained")
     grid = figure.subplots(len(profiles), 1, squeeze=False)
     for axes, shown, branch in zip(grid[:, 0], profiles, _followed(data)):
-        for f, x, zeta in shown:
+        for f, x, eps in shown:
             if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
                 order = np.argsort(x[:, 0])
-                axes.semilogy(x[order, 0], zeta[order] - 1, lw=1, label=f"f = {f:.4f}")
+                axes.semilogy(x[order, 0], eps[order], lw=1, label=f"f = {f:.4f}")
                 axes.set_ylabel(r"$\zeta - 1$")
                 axes.set_xlabel("x")
             else:
-                image = axes.tripcolor(x[:, 0], x[:, 1], np.log10(zeta - 1), shading="gouraud", cmap="viridis")
+                image = axes.tripcolor(x[:, 0], x[:, 1], np.log10(eps), shading="gouraud", cmap="viridis")
                 figure.colorbar(image, ax=axes, label=r"$\log_{10}(\zeta - 1)$")
                 axes.set_aspect("equal")
                 axes.set_title(f"f = {f:.4f}", fontsize=8)
