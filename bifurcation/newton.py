@@ -81,6 +81,10 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     # MUMPS sizes its workspace from the analysis; pivoting off the diagonal in the border's zero
     # block can outgrow that estimate (INFOG(1) = -9, seen next to the bulk spinodal at L = 800)
     default_option(f"{prefix}mat_mumps_icntl_14", 100)
+    # a stricter pivot threshold (0.5 instead of 0.01): with MUMPS's default the corrector's steps
+    # stalled at a noise floor of ~1e-6 on wide elastic clusters (R = 0, L = 200) and faked a fold
+    # there; two steps of iterative refinement (ICNTL(10) = 2) cured it too but cost 10% more
+    default_option(f"{prefix}mat_mumps_cntl_1", 0.5)
     ksp.setFromOptions()
     return ksp
 
