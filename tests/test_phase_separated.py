@@ -13,25 +13,6 @@ from forms.spatial import Domain, spatial_model
 GAMMA = 0.9
 
 
-def _mumps_inertia_options():
-    """Under MPI, MUMPS forgets ICNTL values set on a factor when it refactorises symbolically (the
-    bordered matrix's nonzero state changes from point to point), and StabilitySolver's inertia
-    count then fails at its second solve (ICNTL(13) must be 1); values in the options database
-    are re-read at each factorisation."""
-    from petsc4py import PETSc
-
-    from bifurcation.eigen import StabilitySettings
-
-    options = PETSc.Options()
-    for icntl in (13, 24):
-        key = f"{StabilitySettings.prefix}inertia_mat_mumps_icntl_{icntl}"
-        if not options.hasName(key):
-            options.setValue(key, 1)
-
-
-_mumps_inertia_options()
-
-
 def _branch_point(params, length, cells, degree=1):
     model = spatial_model(params, Domain(1, "interval", length, None, cells, degree), 0.79, GAMMA)
     stability = StabilitySolver(model.problem, ps.STABILITY)

@@ -13,25 +13,6 @@ from cahn_hilliard import amplitude_slope, cahn_hilliard, critical_mass
 LENGTH, CELLS, DEGREE = 1.0, 200, 2  # P2: the discrete branch point is the analytic one to ~1e-10
 
 
-def _mumps_inertia_options():
-    """Under MPI, MUMPS forgets ICNTL values set on a factor when it refactorises symbolically (the
-    bordered matrix's nonzero state changes from point to point), and StabilitySolver's inertia
-    count then fails at its second solve (ICNTL(13) must be 1); values in the options database
-    are re-read at each factorisation."""
-    from petsc4py import PETSc
-
-    from bifurcation.eigen import StabilitySettings
-
-    options = PETSc.Options()
-    for icntl in (13, 24):
-        key = f"{StabilitySettings.prefix}inertia_mat_mumps_icntl_{icntl}"
-        if not options.hasName(key):
-            options.setValue(key, 1)
-
-
-_mumps_inertia_options()
-
-
 def _switched(m_c: float, weighted: bool, amplitude: float = 0.01):
     eps = math.sqrt(1 - 3 * m_c**2) * LENGTH / math.pi
     assert abs(critical_mass(eps, LENGTH) - m_c) < 1e-15
