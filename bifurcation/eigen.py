@@ -150,15 +150,10 @@ class StabilitySolver:
         self.B = BorderedMatrix(self.M, self.m)
         # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
         # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
-        for role in ("st_", "inertia_"):
-            default_option(f"{settings.prefix}{role}mat_mumps_icntl_14", 100)
-            # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
-            # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
-            default_option(f"{settings.prefix}{role}mat_mumps_icntl_7", 6)
-        # MUMPS reports the inertia only with null-pivot detection (K is exactly singular at branch
-        # points) and, in parallel, without ScaLAPACK at the root front
-        default_option(f"{settings.prefix}inertia_mat_mumps_icntl_24", 1)
-        default_option(f"{settings.prefix}inertia_mat_mumps_icntl_13", 1)
+        # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
+        # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
+        default_option(f"{settings.prefix}st_mat_mumps_icntl_14", 100)
+        default_option(f"{settings.prefix}st_mat_mumps_icntl_7", 6)
         self.eps = SLEPc.EPS().create(problem.comm)
         self.eps.setOptionsPrefix(settings.prefix)
         self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
@@ -283,7 +278,14 @@ class StabilitySolver:
     def _inertia_count(self) -> int:
         """Negative pivots of [[J, G_u^T], [G_u, 0]] minus the constraints (see the module's doc)."""
         K = self.K.update(self.J, self.rows, self.rows)
-        if self._inertia_ksp is None:
+        if self._inertia_ksp is None:  # its options set here, where they are read (never, if not symmetric)
+            inertia = f"{self.settings.prefix}inertia_"
+            default_option(f"{inertia}mat_mumps_icntl_14", 100)
+            default_option(f"{inertia}mat_mumps_icntl_7", 6)
+            # MUMPS reports the inertia only with null-pivot detection (K is exactly singular at
+            # branch points) and, in parallel, without ScaLAPACK at the root front
+            default_option(f"{inertia}mat_mumps_icntl_24", 1)
+            default_option(f"{inertia}mat_mumps_icntl_13", 1)
             ksp = self._inertia_ksp = PETSc.KSP().create(self.problem.comm)
             ksp.setOptionsPrefix(self.settings.prefix + "inertia_")
             ksp.setType("preonly")

@@ -77,6 +77,14 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     pc.setFactorSolverType(choice["pc_factor_mat_solver_type"])
     if "pc_factor_mat_ordering_type" in choice:
         pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
+    ksp.setFromOptions()
+    return ksp
+
+
+def mumps_defaults(prefix: str) -> None:
+    """MUMPS's settings for bordered matrices, under `prefix` unless the user set them. Called just
+    before the first factorisation, so that every option set is read (PETSc reports options set
+    and never read, and a run on the dense path never factorises)."""
     default_option(f"{prefix}mat_mumps_icntl_7", 6)  # QAMD: see default_solver
     # MUMPS sizes its workspace from the analysis; pivoting off the diagonal in the border's zero
     # block can outgrow that estimate (INFOG(1) = -9, seen next to the bulk spinodal at L = 800)
@@ -85,8 +93,6 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     # stalled at a noise floor of ~1e-6 on wide elastic clusters (R = 0, L = 200) and faked a fold
     # there; two steps of iterative refinement (ICNTL(10) = 2) cured it too but cost 10% more
     default_option(f"{prefix}mat_mumps_cntl_1", 0.5)
-    ksp.setFromOptions()
-    return ksp
 
 
 def default_option(name: str, value) -> None:
@@ -218,6 +224,7 @@ class BorderedSolver:
         comm = J.getComm()
         self.dense = comm.size == 1 and J.getSize()[0] <= DENSE_LIMIT
         self.ksp = linear_solver(comm, prefix, tdim)
+        self.prefix = prefix
         self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
         self._M = self._rhs = self._out = None
 
@@ -238,6 +245,8 @@ class BorderedSolver:
             if self.matrix is None:
                 self.matrix = BorderedMatrix(self.J, self.k)
                 self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
+                if self.ksp.getPC().getFactorSolverType() == "mumps":
+                    mumps_defaults(self.prefix)
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
             try:
                 self.ksp.setUp()
