@@ -33,8 +33,7 @@ import numpy as np
 from bifurcation import _compat
 from bifurcation.eigen import Mode, Stability, StabilitySolver, second_variation_forms
 from bifurcation.errors import ConvergenceError
-from bifurcation.events import TestFunction
-from bifurcation.newton import correct
+from bifurcation.newton import assemble_into, correct, global_scalar
 
 __all__ = ["BranchPoint", "locate_branch_point", "PITCHFORK_TOLERANCE"]
 
@@ -208,8 +207,8 @@ def quadratic_coefficient(system, solver: StabilitySolver, mode: Mode) -> float:
         constant.value = value
     w_u, w_s = solver.left_null_vector(mode)
     q = solver.b.duplicate()
-    solver._vector(q, F2, True)
-    g2 = np.array([solver._scalar(form) for form in G2])
+    assemble_into(problem, q, F2, True)
+    g2 = np.array([global_scalar(problem, form) for form in G2])
     a = q.dot(w_u) + float(g2 @ w_s)
     size = q.norm() * w_u.norm() + float(np.abs(g2) @ np.abs(w_s))
     q.destroy()

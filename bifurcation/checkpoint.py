@@ -100,8 +100,7 @@ class Checkpoint:
             u = system.zero_state().u
             if row.size != u.getLocalSize():
                 raise InputError(f"--resume {self.folder}: the checkpoint's mesh differs from this run's")
-            u.getArray()[:] = row
-            u.ghostUpdate(addv=_insert(), mode=_forward())
+            _fill(u, row)
             states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
         self.step = data["step"]
         record = data["branch"]
@@ -120,8 +119,7 @@ class Checkpoint:
         vectors = []
         for row in fields:
             u = system.zero_state().u
-            u.getArray()[:] = row
-            u.ghostUpdate(addv=_insert(), mode=_forward())
+            _fill(u, row)
             vectors.append(u)
         make = lambda u, part: State(u, np.array(part["s"], dtype=float), part["p"])
         modes = [Mode(complex(*mode["value"]), u, np.array(mode["s"], dtype=float))
@@ -129,16 +127,12 @@ class Checkpoint:
         return make(vectors[0], scalars["state"]), make(vectors[1], scalars["tangent"]), modes
 
 
-def _insert():
-    from petsc4py import PETSc
+def _fill(u, values: np.ndarray) -> None:
+    """A ghosted field vector's owned dofs from `values`, its ghosts updated."""
+    from petsc4py import PETSc  # not at import: the 0D commands that take --resume never load PETSc
 
-    return PETSc.InsertMode.INSERT
-
-
-def _forward():
-    from petsc4py import PETSc
-
-    return PETSc.ScatterMode.FORWARD
+    u.getArray()[:] = values
+    u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:

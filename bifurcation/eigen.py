@@ -48,7 +48,7 @@ from bifurcation import _compat
 from bifurcation.bordered import BorderedMatrix
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.newton import assemble_into, default_option, global_scalar
-from bifurcation.problem import BifurcationProblem, diff_constant
+from bifurcation.problem import BifurcationProblem, diff_constant, scaled_form
 
 __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
 
@@ -115,10 +115,6 @@ class Stability:
     seconds: float = 0.0
     iterations: int = 0
 
-    def crossing_value(self, index: int) -> float:
-        """Re lambda of the index-th eigenvalue by descending real part (0-based)."""
-        return float(self.eigenvalues[index].real)
-
     def as_record(self) -> dict:
         return {"eigenvalues_re": [float(v.real) for v in self.eigenvalues],
                 "eigenvalues_im": [float(v.imag) for v in self.eigenvalues],
@@ -179,12 +175,6 @@ class StabilitySolver:
         self.seconds = {"assemble": 0.0, "eigen": 0.0}
 
     # -- assembly at the loaded state ------------------------------------------------------
-    def _vector(self, vec, form, bc_rows_zero: bool) -> None:
-        assemble_into(self.problem, vec, form, bc_rows_zero)
-
-    def _scalar(self, form) -> float:
-        return global_scalar(self.problem, form)
-
     def _matrix(self, A, form, diagonal: float) -> None:
         A.zeroEntries()
         _assemble.assemble_matrix(A, form, bcs=self.problem.bcs, diagonal=diagonal)
@@ -196,9 +186,9 @@ class StabilitySolver:
         self._matrix(self.J, p.jacobian, 1.0)
         self._matrix(self.M, self.mass_form, 0.0)  # no mass on Dirichlet rows
         for k in range(self.m):
-            self._vector(self.cols[k], p.F_s[k], True)
-            self._vector(self.rows[k], p.G_u[k], False)
-        D = np.array([[self._scalar(form) for form in row] for row in p.G_s]).reshape(self.m, self.m)
+            assemble_into(p, self.cols[k], p.F_s[k], True)
+            assemble_into(p, self.rows[k], p.G_u[k], False)
+        D = np.array([[global_scalar(p, form) for form in row] for row in p.G_s]).reshape(self.m, self.m)
         A = self.A.update(self.J, self.cols, self.rows, D)
         A.scale(-1.0)
         self.B.update(self.M)
@@ -377,7 +367,7 @@ def second_variation_forms(problem: BifurcationProblem):
     def directional(form):
         result = ufl.derivative(form, problem.u, phi)
         for c, direction in zip(problem.scalars.values(), phi_s):
-            result = result + _times(diff_constant(form, c), direction)
+            result = result + scaled_form(diff_constant(form, c), direction)
         return result
 
     def second(form):
@@ -387,9 +377,3 @@ def second_variation_forms(problem: BifurcationProblem):
     G2 = [problem._form(("D2G", j), lambda g=g: second(g)) for j, g in enumerate(problem.constraints)]
     problem._cache["second_variation"] = phi, phi_s, F2, G2
     return phi, phi_s, F2, G2
-
-
-def _times(form, factor):
-    from ufl.algorithms.map_integrands import map_integrands
-
-    return map_integrands(lambda integrand: factor * integrand, form)

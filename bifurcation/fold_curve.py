@@ -28,20 +28,15 @@ import numpy as np
 import ufl
 from dolfinx import fem
 from petsc4py import PETSc
-from ufl.algorithms.map_integrands import map_integrands
 
 from bifurcation import _compat
 from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, drive
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
 from bifurcation.newton import BorderedSolver, LinearSystem, State, same_state
-from bifurcation.problem import BifurcationProblem, _compiled, diff_constant
+from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
 __all__ = ["FoldSystem", "Cusp", "fold_curve"]
-
-
-def _scaled(form: ufl.Form, factor) -> ufl.Form:
-    return map_integrands(lambda integrand: factor * integrand, form)
 
 
 class FoldSystem:
@@ -85,13 +80,13 @@ class FoldSystem:
         scalars = list(p.scalars.values())
         Av = ufl.derivative(p.residual, p.u, self.v_fn)
         for c, vs in zip(scalars, self.v_s):
-            Av = Av + _scaled(diff_constant(p.residual, c), vs)
+            Av = Av + scaled_form(diff_constant(p.residual, c), vs)
         Q = ufl.replace(Av, {p.residual.arguments()[0]: self.w_fn})
         for g, ws in zip(p.constraints, self.w_s):
             Gv = ufl.derivative(g, p.u, self.v_fn)
             for c, vs in zip(scalars, self.v_s):
-                Gv = Gv + _scaled(diff_constant(g, c), vs)
-            Q = Q + _scaled(Gv, ws)
+                Gv = Gv + scaled_form(diff_constant(g, c), vs)
+            Q = Q + scaled_form(Gv, ws)
         compile_ = lambda form: _compiled(form, p.compile_options)
         self.Q_u = compile_(ufl.derivative(Q, p.u, test))
         self.Q_s = [compile_(diff_constant(Q, c)) for c in scalars]

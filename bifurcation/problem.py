@@ -19,7 +19,7 @@ from ufl.algorithms.map_integrands import map_integrands
 from bifurcation import _compat
 from bifurcation.errors import InputError
 
-__all__ = ["BifurcationProblem", "diff_constant"]
+__all__ = ["BifurcationProblem", "diff_constant", "scaled_form"]
 
 
 def diff_constant(form: ufl.Form, constant: fem.Constant) -> ufl.Form:
@@ -30,6 +30,11 @@ def diff_constant(form: ufl.Form, constant: fem.Constant) -> ufl.Form:
     """
     variable = ufl.variable(constant)
     return map_integrands(lambda integrand: ufl.diff(ufl.replace(integrand, {constant: variable}), variable), form)
+
+
+def scaled_form(form: ufl.Form, factor) -> ufl.Form:
+    """factor * form, integrand by integrand (factor a UFL expression, e.g. a Constant)."""
+    return map_integrands(lambda integrand: factor * integrand, form)
 
 
 def _compiled(form: ufl.Form | None, options: dict):

@@ -125,9 +125,9 @@ def _run(args: argparse.Namespace) -> Report:
                    "newton_iterations": [p.newton_iterations for p in points]}
     bifurcations, modes = [], []
     neumann = domain.neumann_modes(max(8, 2 * len(branch.branch_points)))
-    for index, bp in enumerate(branch.branch_points):
-        from forms.spatial import finite_size_spinodal, mode_wavenumber
+    from forms.spatial import finite_size_spinodal, mode_wavenumber
 
+    for index, bp in enumerate(branch.branch_points):
         ks = [mode_wavenumber(model, mode.u) for mode in bp.modes]
         entry = {"f": bp.value, "p": bp.record["functionals"]["p"], "gamma": bp.record["parameters"]["gamma"],
                  "kind": bp.kind, "k": ks[0], "k_modes": ks, "multiplicity": bp.multiplicity,
@@ -312,6 +312,11 @@ def _summary(data: dict, domain) -> str:
     return "\n".join(lines)
 
 
+def _is_line(x: np.ndarray) -> bool:
+    """Dof coordinates of a 1D mesh (one column, or a second one that is constant)."""
+    return x.shape[1] == 1 or np.ptp(x[:, 1]) == 0
+
+
 def _followed(data: dict) -> list[dict]:
     return [b for b in data["branches"] if "error" not in b]
 
@@ -362,7 +367,7 @@ def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
     grid = figure.subplots(len(profiles), 1, squeeze=False)
     for axes, shown, branch in zip(grid[:, 0], profiles, _followed(data)):
         for f, x, eps in shown:
-            if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
+            if _is_line(x):
                 order = np.argsort(x[:, 0])
                 axes.semilogy(x[order, 0], eps[order], lw=1, label=f"f = {f:.4f}")
                 axes.set_ylabel(r"$\zeta - 1$")
@@ -373,7 +378,7 @@ def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
                 axes.set_aspect("equal")
                 axes.set_title(f"f = {f:.4f}", fontsize=8)
         axes.set_title(f"switched branch, sign {branch['sign']:+d} (cluster: small $\\zeta - 1$)", fontsize=9)
-        if shown and shown[0][1].shape[1] >= 1:
+        if shown and _is_line(shown[0][1]):
             axes.legend(fontsize=6, ncol=2)
     figure.savefig(path, format="png", dpi=110)
 
@@ -409,7 +414,7 @@ def _plot_modes(data: dict, modes: list, path: Path) -> None:
                 axes.set_axis_off()
                 continue
             x, values, cells = group[column]
-            if x.shape[1] == 1 or np.ptp(x[:, 1]) == 0:
+            if _is_line(x):
                 order = np.argsort(x[:, 0])
                 axes.plot(x[order, 0], values[order], "C0-")
                 axes.set_xlabel("x")
