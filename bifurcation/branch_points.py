@@ -117,6 +117,14 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         result = correct(system, guess, t, base + s, **newton)
         guess.destroy()
         if not result.converged:
+            # where the branch bends strongly between x and y the chord strays from it; the tangent
+            # predictor from x is the one the accepted step converged from; next to the singular
+            # point Newton converges only linearly, its first steps may grow: let it run longer
+            result.state.destroy()
+            guess = x.copy().axpy(s, t)
+            result = correct(system, guess, t, base + s, **{**newton, "max_iterations": 40, "divergence_factor": 20.0})
+            guess.destroy()
+        if not result.converged:
             raise ConvergenceError(f"branch point location at {system.parameter} = {result.state.p:.12g}: {result.reason}")
         stability = solver.compute()
         return s, _crossing_value(stability, c_lo, zero(stability)), result.state

@@ -114,6 +114,8 @@ class Branch:
     last_tangent: State | None = None
     counts: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+    # sign changes whose location failed: {kind, after_point, between: [p_a, p_b], reason}
+    unlocated: list[dict] = field(default_factory=list)
 
     def values(self, name: str) -> np.ndarray:
         """A parameter, scalar or functional along the branch."""
@@ -204,6 +206,9 @@ def drive(system, branch: Branch, bounds, settings, tests, writer: JsonLines, ke
     started = time.perf_counter()
     try:
         run(system, branch, bounds, settings, tests, writer, keep_event_states, **options)
+    except ConvergenceError as error:
+        error.branch = branch  # the points computed before the stop stay usable
+        raise
     finally:
         branch.counts = dict(system.counts)
         branch.seconds = {**system.seconds, "total": time.perf_counter() - started}
@@ -279,7 +284,7 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
         scale = [max(a, abs(b)) for a, b in zip(scale, new_values)]
         for test, before, after, largest in zip(tests, values, new_values, scale):
             if before * after < 0 and min(abs(before), abs(after)) > test.noise * largest:
-                _event(system, branch, writer, test, x, t, step, before, after, settings, keep_event_states)
+                _event(system, branch, writer, test, x, t, step, before, after, settings, keep_event_states, y)
         if spectrum is not None and new_spectrum.n_unstable != spectrum.n_unstable:
             _branch_point(system, branch, writer, stability, x, t, y, spectrum, new_spectrum, settings,
                           keep_event_states)
@@ -374,11 +379,24 @@ def _stability(system, solver, state):
     return solver.compute()
 
 
+def _unlocated(branch, writer, kind: str, x, y, error: ConvergenceError) -> None:
+    """A sign change bracketed by two accepted points whose location failed: the branch goes on
+    (both points are good), and the bracket is reported instead of a located value."""
+    record = {"kind": kind, "after_point": len(branch.points) - 1, "between": [x.p, y.p], "reason": str(error)}
+    branch.unlocated.append(record)
+    writer.write({"type": "unlocated", **record})
+    log.warning("%s between %s = %.10g and %.10g not located (%s); continuing", kind, branch.parameter, x.p, y.p, error)
+
+
 def _branch_point(system, branch, writer, solver, x, t, y, before, after, settings, keep):
     from bifurcation.branch_points import locate_branch_point
 
-    point = locate_branch_point(system, solver, x, t, y, before, after, len(branch.points) - 1,
-                                settings.event_tolerance, settings.newton, keep)
+    try:
+        point = locate_branch_point(system, solver, x, t, y, before, after, len(branch.points) - 1,
+                                    settings.event_tolerance, settings.newton, keep)
+    except ConvergenceError as error:
+        _unlocated(branch, writer, "branch_point", x, y, error)
+        return
     branch.branch_points.append(point)
     writer.write({"type": "branch_point", **point.as_record()})
 
@@ -394,9 +412,13 @@ def _accept(system, branch, writer, x, t, iterations, step, seconds, spectrum=No
     log.debug("point %d: %s = %.12g (%d Newton iterations, step %.3g)", point.index, system.parameter, x.p, iterations, step)
 
 
-def _event(system, branch, writer, test, x, t, step, before, after, settings, keep):
-    state, tan, solves = locate(system, x, t, step, test, before, after, settings.event_tolerance,
-                                newton=settings.newton)
+def _event(system, branch, writer, test, x, t, step, before, after, settings, keep, y):
+    try:
+        state, tan, solves = locate(system, x, t, step, test, before, after, settings.event_tolerance,
+                                    newton=settings.newton)
+    except ConvergenceError as error:
+        _unlocated(branch, writer, test.kind, x, y, error)
+        return
     record = point_record(system, state)
     event = Event(test.kind, test.name, len(branch.points) - 1, system.parameter, state.p, record, solves,
                   state if keep else None, tan if keep else None)

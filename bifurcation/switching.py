@@ -100,8 +100,9 @@ class SwitchedBranch:
     curvature: float  # (p_1 - p_bp)/h^2: the normal form's p'' / 2 along the new branch, estimated
     leaves: int  # +1 / -1: the sign of dp/ds at the first point (-1: backwards, a subcritical pitchfork)
     attempts: list[Attempt]
-    branch: Branch
+    branch: Branch  # with record_failures, what was computed before the failure (maybe no point)
     start: State = field(repr=False, default=None)  # the corrected first point
+    error: str | None = None  # why the branch could not be entered or followed further
 
 
 def _require(point) -> None:
@@ -176,13 +177,17 @@ def enter(system: LinearSystem, point, v: State, h: float, newton: dict) -> tupl
 
 def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSettings = ContinuationSettings(),
            switch_settings: SwitchSettings = SwitchSettings(), *, stability=None, events=(), stream=None,
-           keep_event_states: bool = False, on_point=None) -> list[SwitchedBranch]:
+           keep_event_states: bool = False, on_point=None, directions=None,
+           record_failures: bool = False) -> list[SwitchedBranch]:
     """Every branch bifurcating at `point` along its kernel directions (both signs), each continued
     in the branch point's parameter within `bounds` with `settings` (stability, events, on_point
     as for `continuation`). `stream`, if given, is a format string with fields {mode} and {sign}
-    naming each branch's JSON-lines file.
+    naming each branch's JSON-lines file. `directions`: the indices of the kernel directions to
+    follow (default all; where a symmetry makes some of them equivalent, one stands for all).
 
-    Raises ConvergenceError if some direction cannot be entered with any amplitude.
+    Raises ConvergenceError if some direction cannot be entered with any amplitude, or its
+    continuation stops; with record_failures the failure is kept in that branch's `error` (with
+    the points computed before it) and the other branches are still followed.
     """
     _require(point)
     parameter = point.parameter
@@ -190,6 +195,9 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
     switched = []
     try:
         for index, direction in enumerate(kernel_directions(system, point)):
+            if directions is not None and index not in directions:
+                direction.destroy()
+                continue
             for sign in switch_settings.signs:
                 v = direction.copy().scale(sign)
                 start, attempts, h = None, [], switch_settings.amplitude
@@ -214,19 +222,35 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     # lands near the old branch is too close
                     h = h * switch_settings.grow if attempt.outcome.startswith("too close") else h / switch_settings.grow
                 if start is None:
-                    raise ConvergenceError(f"could not switch at {parameter} = {point.value:.12g} along mode {index}, "
-                                           f"sign {sign:+d}: " + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
+                    message = (f"could not switch at {parameter} = {point.value:.12g} along mode {index}, sign {sign:+d}: "
+                               + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
+                    if not record_failures:
+                        raise ConvergenceError(message)
+                    log.warning("%s", message)
+                    switched.append(SwitchedBranch(index, sign, h, math.nan, math.nan, 0, attempts,
+                                                   Branch(parameter, stop_reason="not entered"), None, message))
+                    v.destroy()
+                    continue
                 h = attempts[-1].amplitude
                 name = None if stream is None else str(stream).format(mode=index, sign="plus" if sign > 0 else "minus")
-                branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
-                                      stability=stability, start=start, start_tangent=v, on_point=on_point)
+                error = None
+                try:
+                    branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
+                                          stability=stability, start=start, start_tangent=v, on_point=on_point)
+                except ConvergenceError as failure:
+                    branch = getattr(failure, "branch", None)
+                    if not record_failures or branch is None or not branch.points:
+                        raise
+                    error = str(failure)
+                    log.warning("switched branch (mode %d, sign %+d) stopped after %d points: %s", index, sign,
+                                len(branch.points), error)
                 first = branch.points[0]
                 curvature = (first.parameters[parameter] - point.value) / h**2
                 leaves = 1 if first.tangent_parameter > 0 else -1
                 log.info("switched branch (mode %d, sign %+d) leaves %s in %s (curvature %.3g)", index, sign,
                          "forwards" if leaves > 0 else "backwards", parameter, curvature)
                 switched.append(SwitchedBranch(index, sign, h, attempts[-1].departure, curvature, leaves, attempts,
-                                               branch, start))
+                                               branch, start, error))
                 v.destroy()
             direction.destroy()
     finally:

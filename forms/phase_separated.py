@@ -72,10 +72,11 @@ class PhaseSeparatedBranch:
     def as_record(self) -> dict:
         s = self.switched
         return {"mode": s.mode, "sign": s.sign, "amplitude": s.amplitude, "departure": s.departure,
-                "curvature": s.curvature, "leaves": "forwards" if s.leaves > 0 else "backwards",
+                "curvature": s.curvature, "leaves": {1: "forwards", -1: "backwards"}.get(s.leaves),
                 "attempts": [vars(a) for a in s.attempts], "stop_reason": self.branch.stop_reason,
                 "points": self.rows, "folds": self.folds, "stability_changes": self.stability_changes,
-                "contrast": self.contrast}
+                "contrast": self.contrast, "error": s.error,
+                "unlocated": self.branch.unlocated}
 
     def destroy(self) -> None:
         for state in self.states:
@@ -108,34 +109,42 @@ def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stabili
 
 def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97),
            settings: ContinuationSettings = CONTINUATION, switch_settings: SwitchSettings = SWITCH,
-           stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None) -> list[PhaseSeparatedBranch]:
+           stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None,
+           directions=None) -> list[PhaseSeparatedBranch]:
     """Switch at `point` and continue every new branch in f within `bounds`, with its folds, and with
     stability: a given solver, True for a `ConfirmedStability` made here, False for none.
+    `directions`: which kernel directions (`bifurcation.switching.kernel_directions`; default all).
 
-    Raises ConvergenceError if a switched branch is not inhomogeneous at every point (it would have
-    fallen back onto the homogeneous branch): eps_max/eps_min must exceed 1 + 1e-3 h.
+    A branch that cannot be entered, or whose continuation stops, keeps its error (and the points
+    before it) and the others are still followed. Raises ConvergenceError if a switched branch is
+    not inhomogeneous at every point (it would have fallen back onto the homogeneous branch):
+    eps_max/eps_min must exceed 1 + 1e-3 h.
     """
     switched = []
+    count = 4 if len(point.modes) == 2 else len(point.modes)  # a double kernel: both modes, their sum, difference
     # one branch at a time, so that each keeps its own states and, with stability=True, its own
     # eigen-solver (warm starts and counts do not carry over from the other branch)
-    for sign in switch_settings.signs:
-        own = stability is True
-        solver = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
-        kept: list[State] = []
-        on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
-        one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
-        try:
-            (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
-                               stream=stream, on_point=on_point)
-        finally:
-            if own:
-                solver.destroy()
-        switched.append(_describe(branch, kept))
+    for index in range(count) if directions is None else directions:
+        for sign in switch_settings.signs:
+            own = stability is True
+            solver = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
+            kept: list[State] = []
+            on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
+            one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
+            try:
+                (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
+                                   stream=stream, on_point=on_point, directions=(index,), record_failures=True)
+            finally:
+                if own:
+                    solver.destroy()
+            switched.append(_describe(branch, kept))
     return switched
 
 
 def _describe(switched: SwitchedBranch, states: list[State]) -> PhaseSeparatedBranch:
     branch = switched.branch
+    if not branch.points:
+        return PhaseSeparatedBranch(switched, [], [], [], math.nan, states)
     table = rows(branch)
     folds = [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
     counts = [row["n_unstable"] for row in table]

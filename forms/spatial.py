@@ -51,16 +51,23 @@ __all__ = ["Domain", "SpatialModel", "spatial_model", "dispersion", "marginal_k2
 
 UNKNOWNS = ("log", "zeta")
 MASSES = ("thermal", "l2")
-SHAPES = {1: ("interval",), 2: ("rectangle", "disk")}
+SHAPES = {1: ("interval",), 2: ("rectangle", "disk", "half-disk")}
 
 
 @dataclass(frozen=True)
 class Domain:
     """The domain and its discretisation.
 
-    dim 1: the interval [0, length]; dim 2: the rectangle [0, length] x [0, width] or the disk
-    of diameter `length`. `cells` cells along the length (the disk: cell size length/cells),
-    Lagrange elements of `degree` 1 or 2.
+    dim 1: the interval [0, length]; dim 2: the rectangle [0, length] x [0, width], the disk
+    of diameter `length` centred at the origin, or its half y >= 0. `cells` cells along the
+    length (the disks: cell size length/cells), Lagrange elements of `degree` 1 or 2.
+
+    The half-disk, with no flux through its diameter too, holds exactly the disk's states that
+    are symmetric about that diameter. On the whole disk a state that is not axisymmetric (a
+    cluster at the wall) is one of a circle of rotated copies: its Jacobian has a zero
+    eigenvalue all along its branch (the rotation), which leaves the corrector without a unique
+    solution and the unstable count without a meaning. The mirror symmetry removes the rotation
+    and keeps the modes cos(m theta), each now simple.
     """
 
     dim: int = 1
@@ -94,7 +101,7 @@ class Domain:
             return self.length
         if self.shape == "rectangle":
             return self.length * self.rect_width
-        return math.pi * self.length**2 / 4
+        return math.pi * self.length**2 / (4 if self.shape == "disk" else 8)
 
     def build(self, comm):
         if self.shape == "interval":
@@ -102,7 +109,7 @@ class Domain:
         if self.shape == "rectangle":
             ny = max(1, round(self.cells * self.rect_width / self.length))
             return _compat.rectangle_mesh(comm, (self.length, self.rect_width), (self.cells, ny))
-        return _disk(comm, self.length / 2, self.length / self.cells, self.degree)
+        return _disk(comm, self.length / 2, self.length / self.cells, self.degree, half=self.shape == "half-disk")
 
     def neumann_modes(self, count: int = 8) -> list[tuple[float, int, str]]:
         """The lowest nonzero Neumann wavenumbers (k, multiplicity, label), ascending in k."""
@@ -119,9 +126,10 @@ class Domain:
             from scipy.special import jnp_zeros
 
             a = self.length / 2
+            pair = 2 if self.shape == "disk" else 1  # the half-disk keeps cos(m theta) only
             for m in range(count + 1):
                 for l, zero in enumerate(jnp_zeros(m, count) if m else jnp_zeros(0, count), start=1):
-                    modes.append((zero / a, 1 if m == 0 else 2, f"m = {m}, l = {l}"))
+                    modes.append((zero / a, 1 if m == 0 else pair, f"m = {m}, l = {l}"))
         modes.sort()
         merged = []  # a square's (i, j) and (j, i) are one double eigenvalue
         for k, multiplicity, label in modes:
@@ -132,9 +140,9 @@ class Domain:
         return merged[:count]
 
 
-def _disk(comm, radius: float, size: float, degree: int):
-    """A gmsh disk, built on rank 0 and distributed; curved (degree-2) cells for P2 fields, so that
-    the boundary does not cap P2's convergence rate."""
+def _disk(comm, radius: float, size: float, degree: int, half: bool = False):
+    """A gmsh disk (or its half y >= 0), built on rank 0 and distributed; curved (degree-2) cells
+    for P2 fields, so that the boundary does not cap P2's convergence rate."""
     import gmsh
 
     gmsh.initialize()
@@ -143,6 +151,9 @@ def _disk(comm, radius: float, size: float, degree: int):
         gmsh.model.add("disk")
         if comm.rank == 0:
             disk = gmsh.model.occ.addDisk(0.0, 0.0, 0.0, radius, radius)
+            if half:
+                below = gmsh.model.occ.addRectangle(-2 * radius, -2 * radius, 0.0, 4 * radius, 2 * radius)
+                (_, disk), = gmsh.model.occ.cut([(2, disk)], [(2, below)])[0]
             gmsh.model.occ.synchronize()
             gmsh.model.addPhysicalGroup(2, [disk], 1)
             gmsh.option.setNumber("Mesh.CharacteristicLengthMin", size)

@@ -25,8 +25,10 @@ STREAM = "branches.jsonl"
 def _arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("domain and discretisation")
     group.add_argument("--dim", type=int, choices=(1, 2), default=1, help="1: an interval; 2: a rectangle or a disk (default 1)")
-    group.add_argument("--domain", choices=("rectangle", "disk"), default="rectangle",
-                       help="the 2D domain (default rectangle; ignored in 1D)")
+    group.add_argument("--domain", choices=("rectangle", "disk", "half-disk"), default="rectangle",
+                       help="the 2D domain (default rectangle; ignored in 1D). half-disk: the disk's states "
+                            "symmetric about a diameter, where a cluster at the wall is one state rather than a "
+                            "circle of rotated copies")
     group.add_argument("--length", type=number("0 < L <= 1e7"), metavar="L",
                        help="interval length, rectangle side or disk diameter, in particle diameters (default 100 in 1D, 20 in 2D)")
     group.add_argument("--width", type=number("0 < W <= 1e7"), metavar="W",
@@ -45,10 +47,27 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("phase-separated branches")
     group.add_argument("--no-switch", action="store_true",
                        help="stop after the homogeneous branch (default: switch at its first branch point)")
+    group.add_argument("--switch-at", type=_indices, default=None, metavar="I,J,...|all",
+                       help="switch at these branch points of the homogeneous branch, counted from 0 in the "
+                            "order they are found, or at all (default: the first; on the disk the first "
+                            "axisymmetric one)")
     group.add_argument("--switch-stop", type=number("0 < f < 1"), default=0.97, metavar="F",
                        help="the switched branches are followed in f up to F (default 0.97), and down to --f-start")
     add_resume_argument(parser)
     add_model_options(parser)
+
+
+def _indices(text: str):
+    """--switch-at: 'all' or comma-separated branch point indices >= 0."""
+    if text.strip() == "all":
+        return "all"
+    try:
+        values = [int(part) for part in text.split(",")]
+    except ValueError:
+        values = [-1]
+    if any(value < 0 for value in values):
+        raise argparse.ArgumentTypeError(f"{text!r} is not 'all' or a list of branch point indices >= 0 (e.g. 0,2)")
+    return sorted(set(values))
 
 
 def _domain(args):
@@ -196,42 +215,72 @@ def _binodal(params) -> dict | None:
     return None if not np.isfinite(P) else {"P": P, "f_gas": f_gas}
 
 
+def _switchable(domain, entry: dict) -> str | None:
+    """Why switching at this branch point is refused, or None."""
+    if domain.shape == "disk" and not entry["mode"].startswith("m = 0,"):
+        return ("on the whole disk its branches are circles of rotated copies (a zero eigenvalue all along "
+                "them); follow them on --domain half-disk")
+    return None
+
+
 def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dict], list]:
-    """Switch at the first branch point and follow both new branches; their records (interface
-    keys per point) and, per branch, zeta profiles (1D) or the last state (2D) for the plots."""
-    if args.no_switch or not branch.branch_points:
+    """Switch at the chosen branch points and follow every new branch; their records (interface
+    keys per point) and, per branch, zeta profiles (1D) or snapshots (2D) for the plots."""
+    points = branch.branch_points
+    if args.no_switch or not points:
         return [], []
-    first = branch.branch_points[0]
-    if first.state is None:
-        log.warning("the first branch point was restored from a checkpoint without its state: no switching "
-                    "(run again without --resume to switch)")
-        return [], []
+    if args.switch_at is None:
+        chosen = [next((i for i, entry in enumerate(bifurcations[:len(points)])
+                        if _switchable(model.domain, entry) is None), 0)]
+    else:
+        chosen = list(range(len(points))) if args.switch_at == "all" else args.switch_at
+        missing = [i for i in chosen if i >= len(points)]
+        if missing:
+            log.warning("--switch-at %s: the homogeneous branch has %d branch point(s) (0 to %d); skipped",
+                        ",".join(map(str, missing)), len(points), len(points) - 1)
+            chosen = [i for i in chosen if i < len(points)]
     from forms.phase_separated import follow
 
-    low, high = min(args.f_start, args.f_stop), max(args.switch_stop, first.value)
-    log.info("switching at the %s at f = %.10f onto the phase-separated branches (f from %g to %g)", first.kind,
-             first.value, low, high)
-    try:
-        followed = follow(model, first, (low, high), keep_states=True)
-    except ConvergenceError as error:
-        # the homogeneous branch and its branch points stand; the failure is reported, not hidden
-        log.warning("switching failed: %s", error)
-        return [{"error": str(error), "from_branch_point": 0}], []
     records, profiles = [], []
-    for index, phase in enumerate(followed):
-        record = phase.as_record()
-        for attempt in record["attempts"]:  # a failed attempt has no departure
-            if not math.isfinite(attempt["departure"]):
-                attempt["departure"] = None
-        points = record.pop("points")
-        record.update({key: [point[key] for point in points] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
-        record["from_branch_point"] = 0
-        records.append(record)
-        for fold in phase.folds:
-            bifurcations.append({"kind": "fold", "f": fold["f"], "p": fold["p"], "branch": index, "multiplicity": 1,
-                                 "k": None})
-        profiles.append(_profiles(model, phase, out, index))
-        phase.destroy()
+    for at in chosen:
+        point, entry = points[at], bifurcations[at]
+        refused = _switchable(model.domain, entry) or (
+            "it was restored from a checkpoint without its state (run again without --resume to switch)"
+            if point.state is None else None)
+        if refused:
+            log.warning("no switching at branch point %d (f = %.10f, mode %s): %s", at, point.value, entry["mode"], refused)
+            records.append({"error": f"not switched: {refused}", "from_branch_point": at})
+            continue
+        low, high = min(args.f_start, args.f_stop), max(args.switch_stop, point.value)
+        log.info("switching at branch point %d, the %s at f = %.10f (mode %s), onto the phase-separated branches "
+                 "(f from %g to %g)", at, point.kind, point.value, entry["mode"], low, high)
+        try:
+            followed = follow(model, point, (low, high), keep_states=True)
+        except ConvergenceError as error:
+            # the homogeneous branch and its branch points stand; the failure is reported, not hidden
+            log.warning("switching failed: %s", error)
+            records.append({"error": str(error), "from_branch_point": at})
+            continue
+        for phase in followed:
+            record = phase.as_record()
+            for attempt in record["attempts"]:  # a failed attempt has no departure
+                if not math.isfinite(attempt["departure"]):
+                    attempt["departure"] = None
+            rows = record.pop("points")
+            record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
+            record["from_branch_point"] = at
+            if not rows:
+                record = {"error": record["error"], "from_branch_point": at, "mode": record["mode"], "sign": record["sign"]}
+                records.append(record)
+                phase.destroy()
+                continue
+            index = len(_followed({"branches": records}))
+            records.append(record)
+            for fold in phase.folds:
+                bifurcations.append({"kind": "fold", "f": fold["f"], "p": fold["p"], "branch": index, "multiplicity": 1,
+                                     "k": None})
+            profiles.append(_profiles(model, phase, out, index))
+            phase.destroy()
     return records, profiles
 
 
@@ -246,9 +295,7 @@ def _profiles(model, phase, out, index: int) -> list:
         from bifurcation.fields import FieldSeries
 
         series = FieldSeries(out / f"branch_{index}.xdmf", model.mesh, {"zeta": model.zeta_expression()})
-    picks = set(np.linspace(0, len(phase.states) - 1, 8 if model.domain.dim == 1 else 1).round().astype(int).tolist())
-    if model.domain.dim == 2:
-        picks = {len(phase.states) - 1}
+    picks = set(np.linspace(0, len(phase.states) - 1, 8 if model.domain.dim == 1 else 4).round().astype(int).tolist())
     shown = []
     for i, state in enumerate(phase.states):
         if series is None and i not in picks:
@@ -283,7 +330,7 @@ def _describe(domain) -> str:
         return f"interval of length {domain.length:g}"
     if domain.shape == "rectangle":
         return f"rectangle {domain.length:g} x {domain.rect_width:g}"
-    return f"disk of diameter {domain.length:g}"
+    return f"{domain.shape} of diameter {domain.length:g}"
 
 
 def _summary(data: dict, domain) -> str:
@@ -302,11 +349,13 @@ def _summary(data: dict, domain) -> str:
                      f"mode {b['mode']} (k = {b['k']:.6g}), multiplicity {b['multiplicity']}, "
                      f"unstable {b['n_unstable_before']} -> {b['n_unstable_after']}")
     for b in data["branches"]:
-        if "error" in b:
-            lines.append(f"  switching failed at the first branch point: {b['error']}")
+        if "f" not in b:
+            lines.append(f"  branch point {b['from_branch_point']}: {b['error']}")
     for i, b in enumerate(_followed(data)):
-        lines.append(f"  switched branch {i} (sign {b['sign']:+d}, leaves {b['leaves']}): {len(b['f'])} points, f from "
-                     f"{min(b['f']):.6g} to {max(b['f']):.6g} ({b['stop_reason']}), smallest zeta - 1 = {min(b['eps_min']):.3g}")
+        stopped = f"stopped: {b['error']}" if b.get("error") else b["stop_reason"]
+        lines.append(f"  switched branch {i} (from branch point {b['from_branch_point']}, mode {b['mode']}, sign {b['sign']:+d}, "
+                     f"leaves {b['leaves']}): {len(b['f'])} points, f from {min(b['f']):.6g} to {max(b['f']):.6g} ({stopped}), "
+                     f"smallest zeta - 1 = {min(b['eps_min']):.3g}")
     if data.get("binodal") and data["branches"]:
         lines.append(f"  area rule at this Gamma: P* = {data['binodal']['P']:.10g}, f_gas = {data['binodal']['f_gas']:.10g}")
     return "\n".join(lines)
@@ -318,7 +367,8 @@ def _is_line(x: np.ndarray) -> bool:
 
 
 def _followed(data: dict) -> list[dict]:
-    return [b for b in data["branches"] if "error" not in b]
+    """The switched branches that have points (a failed switch is a record with its error only)."""
+    return [b for b in data["branches"] if "f" in b]
 
 
 def _stability_styled(axes, f, p, n_unstable, color: str, label: str) -> None:
@@ -361,25 +411,43 @@ def _plot_branch(data: dict, path: Path) -> None:
 
 
 def _plot_profiles(data: dict, profiles: list, path: Path) -> None:
+    """1D: zeta - 1 against x along each branch, one panel per branch. 2D: snapshots of
+    log10(zeta - 1), a row per branch (the half-disk drawn with its mirror image: the whole disk's
+    symmetric state)."""
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(6.8, 2.8 * len(profiles)), layout="constrained")
-    grid = figure.subplots(len(profiles), 1, squeeze=False)
-    for axes, shown, branch in zip(grid[:, 0], profiles, _followed(data)):
-        for f, x, eps in shown:
-            if _is_line(x):
+    line = all(_is_line(x) for shown in profiles for _, x, _ in shown)
+    columns = 1 if line else max(len(shown) for shown in profiles)
+    figure = Figure(figsize=(6.8, 2.8 * len(profiles)) if line else (3.3 * columns, 2.9 * len(profiles)),
+                    layout="constrained")
+    grid = figure.subplots(len(profiles), columns, squeeze=False)
+    mirrored = data["domain"]["shape"] == "half-disk"
+    for row, (shown, branch) in enumerate(zip(profiles, _followed(data))):
+        title = (f"branch {row} (from branch point {branch['from_branch_point']}, sign {branch['sign']:+d}); "
+                 "cluster: small $\\zeta - 1$")
+        if line:
+            axes = grid[row, 0]
+            for f, x, eps in shown:
                 order = np.argsort(x[:, 0])
                 axes.semilogy(x[order, 0], eps[order], lw=1, label=f"f = {f:.4f}")
-                axes.set_ylabel(r"$\zeta - 1$")
-                axes.set_xlabel("x")
-            else:
-                image = axes.tripcolor(x[:, 0], x[:, 1], np.log10(eps), shading="gouraud", cmap="viridis")
-                figure.colorbar(image, ax=axes, label=r"$\log_{10}(\zeta - 1)$")
-                axes.set_aspect("equal")
-                axes.set_title(f"f = {f:.4f}", fontsize=8)
-        axes.set_title(f"switched branch, sign {branch['sign']:+d} (cluster: small $\\zeta - 1$)", fontsize=9)
-        if shown and _is_line(shown[0][1]):
+            axes.set(xlabel="x", ylabel=r"$\zeta - 1$")
+            axes.set_title(title, fontsize=9)
             axes.legend(fontsize=6, ncol=2)
+            continue
+        for column in range(columns):
+            axes = grid[row, column]
+            if column >= len(shown):
+                axes.set_axis_off()
+                continue
+            f, x, eps = shown[column]
+            X, Y, V = x[:, 0], x[:, 1], np.log10(eps)
+            if mirrored:
+                X, Y, V = np.concatenate([X, X]), np.concatenate([Y, -Y]), np.concatenate([V, V])
+            image = axes.tripcolor(X, Y, V, shading="gouraud", cmap="viridis")
+            figure.colorbar(image, ax=axes, label=r"$\log_{10}(\zeta - 1)$", shrink=0.8)
+            axes.set_aspect("equal")
+            axes.set_title(f"branch {row}, f = {f:.4f}", fontsize=8)
+    figure.suptitle("phase-separated states along the switched branches", fontsize=10)
     figure.savefig(path, format="png", dpi=110)
 
 

@@ -27,7 +27,7 @@ def test_branch_points_are_the_same_on_1_2_3_ranks(args):
     runs = [_branches(ranks, *args) for ranks in (1, 2, 3)]
     if "--no-switch" not in args:  # the switched branches too: the same points
         switched = [run["branches"] for run in runs]
-        assert all(len(branches) == 2 and all("error" not in b for b in branches) for branches in switched)
+        assert all(len(branches) == 2 and all(b.get("error") is None and "f" in b for b in branches) for branches in switched)
         for half in range(2):
             lengths = {len(branches[half]["p"]) for branches in switched}
             assert len(lengths) == 1 and lengths.pop() > 3

@@ -1,0 +1,101 @@
+"""A round cluster in the centre of a disk: its pressure against 1/radius, extrapolated to the area rule.
+
+fig3, Gamma = 0.9. On half-disks (the disk's states symmetric about a diameter) of diameters D,
+the homogeneous branch is continued across its first axisymmetric branch point, the half of the
+switched branch with the dense phase in the centre followed to f = 0.97
+(`forms.round_cluster.centred_cluster`), and its equimolar radius R_c computed at every point.
+Points count for the fit where the cluster is formed (its centre below 1e-6: close-packed) and
+the gas around it has room to reach its plateau (a gap a - R_c of at least 5 gas decay lengths
+xi = 1/sqrt(Phi_zeta/F) at f_gas*, so that the wall does not squeeze it). There P is fitted by
+P_inf + c_1/R_c + c_2/R_c^2 (`curvature_fit`) and P_inf compared with P* of the area rule.
+Cells of size 0.5 (2 per diameter), P1 and P2. JSON: per disk and degree the branch, the fit, its
+time; plot: P against 1/R_c with the fits and P*, and P - P* against R_c on logarithmic axes.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import sys
+
+import numpy as np
+
+from bifurcation.errors import ConvergenceError
+from forms.area_rule import binodal
+from forms.parameters import preset
+from forms.round_cluster import centred_cluster, curvature_fit
+from forms.spatial import marginal_k2
+from studies._common import run_study
+
+GAMMA = 0.9
+CELLS_PER_DIAMETER = 2
+log = logging.getLogger(__name__)
+
+
+def fit_window(rows: list[dict], radius: float, xi: float) -> list[dict]:
+    """The points of a formed cluster with room for the gas (see the module's docstring)."""
+    return [row for row in rows if row["eps_centre"] < 1e-6 and radius - row["R_c"] >= 5 * xi]
+
+
+def compute(points: int) -> dict:
+    params = preset("fig3")
+    star = binodal(params, GAMMA)
+    P_star, f_gas_star = float(star.P[0]), float(star.f_gas[0])
+    xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([f_gas_star]))[0]))
+    cases = [(80.0, 1), (80.0, 2), (120.0, 1)][:points]
+    data = {"gamma": GAMMA, "P_star": P_star, "f_gas_star": f_gas_star, "gas_decay_length": xi, "cases": []}
+    for diameter, degree in cases:
+        try:
+            cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA)
+        except ConvergenceError as error:
+            log.info("D = %g, P%d: %s", diameter, degree, error)
+            data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})
+            continue
+        window = fit_window(cluster.rows, diameter / 2, xi)
+        fit = curvature_fit([row["R_c"] for row in window], [row["p"] for row in window], P_star) if len(window) >= 4 else None
+        log.info("D = %g, P%d: %d points, %d in the fit, P_inf - P* = %s (%.1f s)", diameter, degree, len(cluster.rows),
+                 len(window), "n/a" if fit is None else f"{fit['P_inf_minus_P_star']:.3e}", cluster.seconds)
+        data["cases"].append({"diameter": diameter, "degree": degree, "cells": cluster.domain.cells,
+                              "branch_point": cluster.branch_point, "folds": cluster.folds, "rows": cluster.rows,
+                              "fit_range": [min(r["R_c"] for r in window), max(r["R_c"] for r in window)] if window else None,
+                              "fit": fit, "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations})
+    return data
+
+
+def plot(data: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.6))
+    for i, case in enumerate(c for c in data["cases"] if "rows" in c):
+        color = f"C{i}"
+        label = f"D = {case['diameter']:g}, P{case['degree']}"
+        rows = [row for row in case["rows"] if row["R_c"] > 0]
+        R = np.array([row["R_c"] for row in rows])
+        p = np.array([row["p"] for row in rows])
+        left.plot(1 / R, p, ".", color=color, ms=3, label=f"{label}: branch")
+        right.loglog(R, np.abs(p - data["P_star"]), ".", color=color, ms=3, label=label)
+        if case["fit"]:
+            lo, hi = case["fit_range"]
+            x = np.linspace(0.0, 1 / lo, 100)
+            c = [case["fit"]["P_inf"], *case["fit"]["coefficients"]]
+            left.plot(x, np.polynomial.polynomial.polyval(x, c), "-", color=color, lw=1,
+                      label=f"fit on R_c in [{lo:.3g}, {hi:.3g}]: P_inf - P* = {case['fit']['P_inf_minus_P_star']:.2e}")
+    left.axhline(data["P_star"], color="k", lw=0.8, ls=":", label=f"area rule P* = {data['P_star']:.6g}")
+    left.set(xlabel="1 / R_c (equimolar radius)", ylabel="p", title="centred round cluster: pressure against curvature",
+             xlim=(0, None))
+    right.set(xlabel="R_c", ylabel="|p - P*|", title="approach to the flat front")
+    for ax in (left, right):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    figure.tight_layout()
+    return figure
+
+
+def main(argv=None) -> dict:
+    return run_study("disk_curvature", __doc__, compute, plot, quick_points=1, points=3, argv=argv)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
