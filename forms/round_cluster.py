@@ -2,10 +2,14 @@
 
 On a disk of radius a the axisymmetric Neumann mode J_0(j'_{0,1} r/a) turns unstable at its own
 branch point (after the m = 1 and m = 2 modes); one half of the bifurcating branch puts the dense
-phase in the centre (a round cluster in a gas), the other at the wall (a gas bubble in a dense
-ring). Both are symmetric about every diameter, so they are followed on the half-disk
-(`forms.spatial.Domain`, shape "half-disk"), which also keeps the non-axisymmetric modes
-cos(m theta) in the stability count.
+phase in the centre (a round cluster in a gas). On small disks (diameter 20 to 40) the command's
+switching there follows it; on wider disks that half winds through many folds while its centre
+is still far from close packing, so the centred clusters are entered here from the other end:
+Newton at fixed f from a close-packed disk in the gas of the area rule (`cluster_guess`), then
+continuation in f both ways. The states are symmetric about every diameter and are computed on
+the quarter-disk (`forms.spatial.Domain`, shape "quarter-disk"): on the half-disk the cluster
+could also slide along the diameter, a mode that only the gas's exponential tails hold at the
+wall, and Newton from the guess wandered along it.
 
 The cluster's size is its equimolar radius: the cluster at close packing (1/zeta = 1) and the gas
 at the plateau f_gas fill the disk's area A with the mean filling f when the cluster's area is
@@ -23,19 +27,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from petsc4py import PETSc
+
 from bifurcation.continuation import ContinuationSettings, continuation
-from bifurcation.eigen import StabilitySolver
 from bifurcation.errors import ConvergenceError
+from bifurcation.events import Fold
+from bifurcation.newton import State
+from bifurcation.switching import ConfirmedStability
 from forms import phase_separated as ps
 from forms.parameters import ModelParameters
-from forms.spatial import Domain, finite_size_spinodal, spatial_model
+from forms.spatial import Domain, spatial_model
 
-__all__ = ["J0_PRIME_ZERO", "RoundCluster", "axisymmetric_branch_point", "centred_cluster", "equimolar_radius",
-           "curvature_fit"]
+__all__ = ["RoundCluster", "FlatFront", "flat_front", "cluster_guess", "centred_cluster", "equimolar_radius", "curvature_fit"]
 
 log = logging.getLogger(__name__)
-
-J0_PRIME_ZERO = 3.8317059702075125  # the first zero of J_0' (= J_1): the first axisymmetric Neumann mode
 
 
 @dataclass
@@ -43,7 +48,7 @@ class RoundCluster:
     """The centred-cluster branch: per point f, p, f_gas, eps_min, eps at the centre, R_c."""
 
     domain: Domain
-    branch_point: dict  # f, p, kind, f_analytic
+    start: dict  # f and radius of the guess the branch was entered from
     rows: list[dict]
     folds: list[dict]
     seconds: float
@@ -55,32 +60,6 @@ def equimolar_radius(radius: float, f, f_gas):
     at f_gas around it, gives the mean filling f."""
     f, f_gas = np.asarray(f, dtype=float), np.asarray(f_gas, dtype=float)
     return radius * np.sqrt(np.clip((f - f_gas) / (1.0 - f_gas), 0.0, None))
-
-
-def axisymmetric_branch_point(model, params: ModelParameters, gamma: float):
-    """The branch point of the first axisymmetric mode on the homogeneous branch of `model` (a disk
-    or half-disk): the homogeneous branch continued with its stability over a window around the
-    dispersion relation's prediction, narrower than the distance to the neighbouring modes'."""
-    domain = model.domain
-    a = domain.length / 2
-    k0 = J0_PRIME_ZERO / a
-    predicted = finite_size_spinodal(params, k0, gamma)
-    others = [finite_size_spinodal(params, k, gamma) for k, _, label in domain.neumann_modes(12)
-              if not label.startswith("m = 0, l = 1")]
-    gap = min(abs(f - predicted) for f in others)
-    half = min(0.4 * gap, 0.01)
-    model.set_homogeneous(predicted - half, gamma)
-    solver = StabilitySolver(model.problem, ps.STABILITY)
-    try:
-        branch = continuation(model.problem, "f", (predicted - half, predicted + half),
-                              ContinuationSettings(step=half / 4, max_step=half / 4), stability=solver,
-                              keep_event_states=True)
-    finally:
-        solver.destroy()
-    if len(branch.branch_points) != 1:
-        raise ConvergenceError(f"expected one branch point for f in [{predicted - half:.8g}, {predicted + half:.8g}] "
-                               f"(the axisymmetric mode), found {len(branch.branch_points)}")
-    return branch.branch_points[0], predicted
 
 
 def _centre_value(model, u) -> float:
@@ -95,41 +74,110 @@ def _centre_value(model, u) -> float:
     return min(model.mesh.comm.allgather(mine))[1]
 
 
+def _load(model, state: State) -> None:
+    problem = model.problem
+    state.u.copy(problem.x)
+    problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    problem.set_scalars(state.s)
+    problem.set_parameter("f", state.p)
+
+
+@dataclass
+class FlatFront:
+    """A 1D cluster-plus-gas profile u(x) (cluster at x = 0), its front position and pressure."""
+
+    x: np.ndarray
+    u: np.ndarray
+    front: float  # the equimolar position of the front, L (f - f_gas)/(1 - f_gas)
+    p: float
+
+
+def flat_front(params: ModelParameters, gamma: float, length: float = 100.0, f: float = 0.8) -> FlatFront:
+    """The stable 1D phase-separated state at filling f on an interval (P1, 4 cells per diameter):
+    switched at its first branch point and followed through its fold (`forms.phase_separated`)."""
+    from bifurcation.eigen import StabilitySolver
+
+    model = spatial_model(params, Domain(1, "interval", length, None, int(4 * length), 1), f - 0.01, gamma)
+    solver = StabilitySolver(model.problem, ps.STABILITY)
+    try:
+        _, point = ps.first_branch_point(model, (f - 0.01, 0.9), solver)
+    finally:
+        solver.destroy()
+    (branch,) = ps.follow(model, point, (0.5, f + 0.02), stability=False, keep_states=True,
+                          switch_settings=ps.SwitchSettings(amplitude=ps.SWITCH.amplitude, signs=(1,)))
+    state = ps.state_at(model, branch, f)
+    x, u = ps._gathered_profile(model, state.u)
+    c = ps.coexistence(model)
+    branch.destroy()
+    if u[0] > u[-1]:  # the cluster (small u) at x = L: mirror it to x = 0
+        x, u = length - x[::-1], u[::-1]
+    return FlatFront(x, u, length * (f - c["f_gas"]) / (1.0 - c["f_gas"]), c["p"])
+
+
+def cluster_guess(model, radius: float, front: FlatFront) -> State:
+    """A round cluster of equimolar radius about `radius` at the centre: the flat front's profile
+    bent round, u(r) = u_1D(x_front - radius + r) (held at its ends beyond them), and its P."""
+    V = model.problem.u.function_space
+    n = V.dofmap.index_map.size_local
+    x = V.tabulate_dof_coordinates()[:n]
+    r = np.hypot(x[:, 0], x[:, 1])
+    u = model.problem.x.duplicate()
+    u.getArray()[:n] = np.interp(front.front - radius + r, front.x, front.u)
+    u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    return State(u, np.array([math.log(front.p)]), 0.0)
+
+
 def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree: int, gamma: float,
-                    f_stop: float = 0.97, stability: bool = False) -> RoundCluster:
-    """Switch at the axisymmetric branch point of the half-disk of this diameter and follow the half
-    of the new branch whose dense phase is in the centre, in f up to f_stop."""
+                    radius: float, bounds: tuple[float, float] = (0.5, 0.97), max_steps: int = 200,
+                    stability: bool = False) -> RoundCluster:
+    """The branch of centred round clusters on the quarter-disk of this diameter, through the state
+    with a cluster of about `radius`: that state by Newton at fixed f from `cluster_guess` (the 1D
+    front bent round; the f of the guess), then continued in f both ways (folds located) within `bounds`, each way at most
+    max_steps points. Shrinking, the cluster passes a fold (the smallest cluster that can coexist
+    with its gas, the critical nucleus) and goes on smaller and unstable; growing, it fills the disk."""
     import time
 
+    from bifurcation import _compat
+
     started = time.perf_counter()
-    domain = Domain(2, "half-disk", diameter, None, cells, degree)
-    model = spatial_model(params, domain, 0.5, gamma)
-    point, predicted = axisymmetric_branch_point(model, params, gamma)
-    log.info("half-disk of diameter %g, %d cells, P%d (%d unknowns): axisymmetric branch point at f = %.10f "
-             "(dispersion relation %.10f)", diameter, cells, degree, model.problem.size() + 1, point.value, predicted)
-    chosen = None
-    for sign in (1, -1):
-        (branch,) = ps.follow(model, point, (0.5, f_stop), stability=stability, keep_states=True,
-                              switch_settings=ps.SwitchSettings(amplitude=ps.SWITCH.amplitude, signs=(sign,)))
-        if branch.branch.points and branch.switched.error is None:
-            centres = [_centre_value(model, state.u) for state in branch.states]
-            if centres[-1] < math.log(1.0 / branch.rows[-1]["f_gas"] - 1.0):  # denser in the centre than the gas
-                chosen = branch
-                break
-        branch.destroy()
-    if chosen is None:
-        raise ConvergenceError(f"neither half of the axisymmetric branch at f = {point.value:.10g} was followed to a "
-                               "centred cluster")
+    domain = Domain(2, "quarter-disk", diameter, None, cells, degree)
+    model = spatial_model(params, domain, 0.8, gamma)
+    guess = cluster_guess(model, radius, flat_front(params, gamma))
+    _load(model, guess)
+    f_guess = _compat.assemble_scalar(model.problem.functional_forms("filling")[0])
+    if not min(bounds) < f_guess < max(bounds):
+        raise ConvergenceError(f"a cluster of radius {radius:g} on a disk of diameter {diameter:g} has f = {f_guess:.6g}, "
+                               f"outside {bounds}")
+    state = ps.solve_at(model, State(guess.u, guess.s, f_guess), f_guess,
+                        {"max_iterations": 60, "step_tolerance": 1e-11, "divergence_factor": 1e3})
     a = diameter / 2
-    rows = []
-    for row, u_centre in zip(chosen.rows, centres):
-        rows.append({**row, "eps_centre": math.exp(u_centre),
-                     "R_c": float(equimolar_radius(a, row["f"], row["f_gas"]))})
-    iterations = sum(p.newton_iterations for p in chosen.branch.points)
-    chosen.destroy()
-    record = {"f": point.value, "p": point.record["functionals"]["p"], "kind": point.kind, "f_analytic": predicted}
-    point.destroy()
-    return RoundCluster(domain, record, rows, chosen.folds, time.perf_counter() - started, iterations)
+    halves, folds, iterations = [], [], 0
+    for direction in (-1, 1):
+        _load(model, state)
+        centres: list[float] = []
+        solver = ConfirmedStability(model.problem, ps.STABILITY) if stability else None
+        settings = ContinuationSettings(**{**vars(ps.CONTINUATION), "direction": direction, "max_steps": max_steps})
+        try:
+            branch = continuation(model.problem, "f", bounds, settings, events=[Fold()], stability=solver,
+                                  on_point=lambda system, point, x: centres.append(_centre_value(model, x.u)))
+        except ConvergenceError as error:
+            branch = getattr(error, "branch", None)
+            if branch is None or not branch.points:
+                raise
+            log.warning("the centred cluster's branch (direction %+d) stopped: %s", direction, error)
+        finally:
+            if solver is not None:
+                solver.destroy()
+        rows = [{**row, "eps_centre": math.exp(c), "R_c": float(equimolar_radius(a, row["f"], row["f_gas"]))}
+                for row, c in zip(ps.rows(branch), centres)]
+        halves.append(rows[::-1] if direction < 0 else rows[1:])
+        folds += [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
+        iterations += sum(p.newton_iterations for p in branch.points)
+    log.info("quarter-disk of diameter %g, %d cells, P%d (%d unknowns): centred clusters from f = %.6g to %.6g, %d folds",
+             diameter, cells, degree, model.problem.size() + 1, min(r["f"] for r in halves[0]),
+             max(r["f"] for r in halves[1]), len(folds))
+    return RoundCluster(domain, {"f": f_guess, "radius": radius}, halves[0] + halves[1], folds,
+                        time.perf_counter() - started, iterations)
 
 
 def curvature_fit(R_c, p, P_star: float, order: int = 2) -> dict:

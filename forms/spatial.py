@@ -51,7 +51,8 @@ __all__ = ["Domain", "SpatialModel", "spatial_model", "dispersion", "marginal_k2
 
 UNKNOWNS = ("log", "zeta")
 MASSES = ("thermal", "l2")
-SHAPES = {1: ("interval",), 2: ("rectangle", "disk", "half-disk")}
+SHAPES = {1: ("interval",), 2: ("rectangle", "disk", "half-disk", "quarter-disk")}
+DISK_FRACTIONS = {"disk": 1, "half-disk": 2, "quarter-disk": 4}  # the part of the disk each shape holds
 
 
 @dataclass(frozen=True)
@@ -59,15 +60,18 @@ class Domain:
     """The domain and its discretisation.
 
     dim 1: the interval [0, length]; dim 2: the rectangle [0, length] x [0, width], the disk
-    of diameter `length` centred at the origin, or its half y >= 0. `cells` cells along the
-    length (the disks: cell size length/cells), Lagrange elements of `degree` 1 or 2.
+    of diameter `length` centred at the origin, its half y >= 0 or its quarter x, y >= 0. `cells`
+    cells along the length (the disks: cell size length/cells), Lagrange elements of `degree` 1 or 2.
 
     The half-disk, with no flux through its diameter too, holds exactly the disk's states that
     are symmetric about that diameter. On the whole disk a state that is not axisymmetric (a
     cluster at the wall) is one of a circle of rotated copies: its Jacobian has a zero
     eigenvalue all along its branch (the rotation), which leaves the corrector without a unique
     solution and the unstable count without a meaning. The mirror symmetry removes the rotation
-    and keeps the modes cos(m theta), each now simple.
+    and keeps the modes cos(m theta), each now simple. The quarter-disk holds the states symmetric
+    about two perpendicular diameters (m even): a round cluster in the centre, without the
+    near-zero mode of its sliding along the half-disk's diameter (the walls hold it only through
+    the gas's exponential tails).
     """
 
     dim: int = 1
@@ -101,7 +105,7 @@ class Domain:
             return self.length
         if self.shape == "rectangle":
             return self.length * self.rect_width
-        return math.pi * self.length**2 / (4 if self.shape == "disk" else 8)
+        return math.pi * self.length**2 / (4 * DISK_FRACTIONS[self.shape])
 
     def build(self, comm):
         if self.shape == "interval":
@@ -109,7 +113,7 @@ class Domain:
         if self.shape == "rectangle":
             ny = max(1, round(self.cells * self.rect_width / self.length))
             return _compat.rectangle_mesh(comm, (self.length, self.rect_width), (self.cells, ny))
-        return _disk(comm, self.length / 2, self.length / self.cells, self.degree, half=self.shape == "half-disk")
+        return _disk(comm, self.length / 2, self.length / self.cells, self.degree, DISK_FRACTIONS[self.shape])
 
     def neumann_modes(self, count: int = 8) -> list[tuple[float, int, str]]:
         """The lowest nonzero Neumann wavenumbers (k, multiplicity, label), ascending in k."""
@@ -126,8 +130,9 @@ class Domain:
             from scipy.special import jnp_zeros
 
             a = self.length / 2
-            pair = 2 if self.shape == "disk" else 1  # the half-disk keeps cos(m theta) only
-            for m in range(count + 1):
+            pair = 2 if self.shape == "disk" else 1  # the half- and quarter-disks keep cos(m theta) only
+            step = 2 if self.shape == "quarter-disk" else 1  # and the quarter only even m
+            for m in range(0, count + 1, step):
                 for l, zero in enumerate(jnp_zeros(m, count) if m else jnp_zeros(0, count), start=1):
                     modes.append((zero / a, 1 if m == 0 else pair, f"m = {m}, l = {l}"))
         modes.sort()
@@ -140,9 +145,10 @@ class Domain:
         return merged[:count]
 
 
-def _disk(comm, radius: float, size: float, degree: int, half: bool = False):
-    """A gmsh disk (or its half y >= 0), built on rank 0 and distributed; curved (degree-2) cells
-    for P2 fields, so that the boundary does not cap P2's convergence rate."""
+def _disk(comm, radius: float, size: float, degree: int, fraction: int = 1):
+    """A gmsh disk (fraction 1), its half y >= 0 (2) or its quarter x, y >= 0 (4), built on rank 0
+    and distributed; curved (degree-2) cells for P2 fields, so that the boundary does not cap P2's
+    convergence rate."""
     import gmsh
 
     gmsh.initialize()
@@ -151,9 +157,10 @@ def _disk(comm, radius: float, size: float, degree: int, half: bool = False):
         gmsh.model.add("disk")
         if comm.rank == 0:
             disk = gmsh.model.occ.addDisk(0.0, 0.0, 0.0, radius, radius)
-            if half:
-                below = gmsh.model.occ.addRectangle(-2 * radius, -2 * radius, 0.0, 4 * radius, 2 * radius)
-                (_, disk), = gmsh.model.occ.cut([(2, disk)], [(2, below)])[0]
+            if fraction > 1:
+                keep = gmsh.model.occ.addRectangle(-2 * radius if fraction == 2 else 0.0, 0.0, 0.0,
+                                                   4 * radius if fraction == 2 else 2 * radius, 2 * radius)
+                (_, disk), = gmsh.model.occ.intersect([(2, disk)], [(2, keep)])[0]
             gmsh.model.occ.synchronize()
             gmsh.model.addPhysicalGroup(2, [disk], 1)
             gmsh.option.setNumber("Mesh.CharacteristicLengthMin", size)

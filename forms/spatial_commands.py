@@ -25,7 +25,7 @@ STREAM = "branches.jsonl"
 def _arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("domain and discretisation")
     group.add_argument("--dim", type=int, choices=(1, 2), default=1, help="1: an interval; 2: a rectangle or a disk (default 1)")
-    group.add_argument("--domain", choices=("rectangle", "disk", "half-disk"), default="rectangle",
+    group.add_argument("--domain", choices=("rectangle", "disk", "half-disk", "quarter-disk"), default="rectangle",
                        help="the 2D domain (default rectangle; ignored in 1D). half-disk: the disk's states "
                             "symmetric about a diameter, where a cluster at the wall is one state rather than a "
                             "circle of rotated copies")

@@ -28,7 +28,9 @@ def _parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", default=bool(os.environ.get("CI")),
                         help="coarser sampling (the default when CI is set)")
     args = parser.parse_args(argv)
-    logging.basicConfig(stream=sys.stderr, level=logging.INFO, format=f"{name}: %(message)s")
+    # force: an imported library (dolfinx) may have given the root logger a handler already, which would
+    # make basicConfig a no-op and the progress silent
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO, format=f"{name}: %(message)s", force=True)
     return args
 
 

@@ -1,10 +1,12 @@
 """A round cluster in the centre of a disk: its pressure against 1/radius, extrapolated to the area rule.
 
-fig3, Gamma = 0.9. On half-disks (the disk's states symmetric about a diameter) of diameters D,
-the homogeneous branch is continued across its first axisymmetric branch point, the half of the
-switched branch with the dense phase in the centre followed to f = 0.97
-(`forms.round_cluster.centred_cluster`), and its equimolar radius R_c computed at every point.
-Points count for the fit where the cluster is formed (its centre below 1e-6: close-packed) and
+fig3, Gamma = 0.9. On quarter-disks (the disk's states symmetric about two diameters) of diameters D,
+the branch of centred round clusters is entered from a close-packed disk of radius 0.3 a in the
+area rule's gas (Newton at fixed f) and continued in f both ways, through the critical nucleus's
+fold to small clusters and up to f = 0.97 (`forms.round_cluster.centred_cluster`), with the
+equimolar radius R_c at every point.
+Points count for the fit where the cluster is formed (its centre the densest point, below 1e-6:
+close-packed) and
 the gas around it has room to reach its plateau (a gap a - R_c of at least 5 gas decay lengths
 xi = 1/sqrt(Phi_zeta/F) at f_gas*, so that the wall does not squeeze it). There P is fitted by
 P_inf + c_1/R_c + c_2/R_c^2 (`curvature_fit`) and P_inf compared with P* of the area rule.
@@ -33,7 +35,8 @@ log = logging.getLogger(__name__)
 
 def fit_window(rows: list[dict], radius: float, xi: float) -> list[dict]:
     """The points of a formed cluster with room for the gas (see the module's docstring)."""
-    return [row for row in rows if row["eps_centre"] < 1e-6 and radius - row["R_c"] >= 5 * xi]
+    return [row for row in rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]
+            and radius - row["R_c"] >= 5 * xi]
 
 
 def compute(points: int) -> dict:
@@ -41,11 +44,12 @@ def compute(points: int) -> dict:
     star = binodal(params, GAMMA)
     P_star, f_gas_star = float(star.P[0]), float(star.f_gas[0])
     xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([f_gas_star]))[0]))
-    cases = [(80.0, 1), (80.0, 2), (120.0, 1)][:points]
+    cases = [(80.0, 1), (80.0, 2), (120.0, 1), (160.0, 2)][:points]
     data = {"gamma": GAMMA, "P_star": P_star, "f_gas_star": f_gas_star, "gas_decay_length": xi, "cases": []}
     for diameter, degree in cases:
         try:
-            cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA)
+            cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA,
+                                      radius=0.3 * diameter / 2)
         except ConvergenceError as error:
             log.info("D = %g, P%d: %s", diameter, degree, error)
             data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})
@@ -55,7 +59,7 @@ def compute(points: int) -> dict:
         log.info("D = %g, P%d: %d points, %d in the fit, P_inf - P* = %s (%.1f s)", diameter, degree, len(cluster.rows),
                  len(window), "n/a" if fit is None else f"{fit['P_inf_minus_P_star']:.3e}", cluster.seconds)
         data["cases"].append({"diameter": diameter, "degree": degree, "cells": cluster.domain.cells,
-                              "branch_point": cluster.branch_point, "folds": cluster.folds, "rows": cluster.rows,
+                              "start": cluster.start, "folds": cluster.folds, "rows": cluster.rows,
                               "fit_range": [min(r["R_c"] for r in window), max(r["R_c"] for r in window)] if window else None,
                               "fit": fit, "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations})
     return data
@@ -94,7 +98,7 @@ def plot(data: dict):
 
 
 def main(argv=None) -> dict:
-    return run_study("disk_curvature", __doc__, compute, plot, quick_points=1, points=3, argv=argv)
+    return run_study("disk_curvature", __doc__, compute, plot, quick_points=1, points=4, argv=argv)
 
 
 if __name__ == "__main__":
