@@ -32,7 +32,10 @@ its axes and its diagonals, whichever orthonormal pair the eigensolver returned 
 the stripes and the mixed branches are found when the pair is one of the two); for O(2) (a
 disk's m = 1) every direction gives the same branch, rotated. Branches along other
 combinations, or at a kernel of dimension three and more beyond its computed modes, are not
-sought; duplicates are not removed.
+sought; duplicates are not removed (`directions` picks some where a symmetry makes them
+equivalent). A continuous symmetry (the disk's rotations) makes every non-symmetric branch a
+circle of copies with a zero eigenvalue along it: follow those in a fixed-point subspace (the
+half-disk), where the kernel is simple.
 """
 from __future__ import annotations
 
@@ -238,12 +241,17 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
                                           stability=stability, start=start, start_tangent=v, on_point=on_point)
                 except ConvergenceError as failure:
-                    branch = getattr(failure, "branch", None)
-                    if not record_failures or branch is None or not branch.points:
+                    if not record_failures:
                         raise
+                    branch = getattr(failure, "branch", None) or Branch(parameter)
                     error = str(failure)
                     log.warning("switched branch (mode %d, sign %+d) stopped after %d points: %s", index, sign,
                                 len(branch.points), error)
+                    if not branch.points:
+                        switched.append(SwitchedBranch(index, sign, h, attempts[-1].departure, math.nan, 0, attempts,
+                                                       branch, start, error))
+                        v.destroy()
+                        continue
                 first = branch.points[0]
                 curvature = (first.parameters[parameter] - point.value) / h**2
                 leaves = 1 if first.tangent_parameter > 0 else -1

@@ -100,7 +100,8 @@ def flat_front(params: ModelParameters, gamma: float, length: float = 100.0, f: 
     model = spatial_model(params, Domain(1, "interval", length, None, int(4 * length), 1), f - 0.01, gamma)
     solver = StabilitySolver(model.problem, ps.STABILITY)
     try:
-        _, point = ps.first_branch_point(model, (f - 0.01, 0.9), solver)
+        # the first branch point of L = 100 lies just beyond the bulk spinodal (f = 0.8098 at Gamma = 0.9)
+        _, point = ps.first_branch_point(model, (f - 0.01, f + 0.03), solver)
     finally:
         solver.destroy()
     (branch,) = ps.follow(model, point, (0.5, f + 0.02), stability=False, keep_states=True,
@@ -129,7 +130,7 @@ def cluster_guess(model, radius: float, front: FlatFront) -> State:
 
 def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree: int, gamma: float,
                     radius: float, bounds: tuple[float, float] = (0.5, 0.97), max_steps: int = 200,
-                    stability: bool = False) -> RoundCluster:
+                    stability: bool = False, front: FlatFront | None = None) -> RoundCluster:
     """The branch of centred round clusters on the quarter-disk of this diameter, through the state
     with a cluster of about `radius`: that state by Newton at fixed f from `cluster_guess` (the 1D
     front bent round; the f of the guess), then continued in f both ways (folds located) within `bounds`, each way at most
@@ -142,7 +143,7 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
     started = time.perf_counter()
     domain = Domain(2, "quarter-disk", diameter, None, cells, degree)
     model = spatial_model(params, domain, 0.8, gamma)
-    guess = cluster_guess(model, radius, flat_front(params, gamma))
+    guess = cluster_guess(model, radius, front or flat_front(params, gamma))
     _load(model, guess)
     f_guess = _compat.assemble_scalar(model.problem.functional_forms("filling")[0])
     if not min(bounds) < f_guess < max(bounds):
@@ -150,6 +151,12 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
                                f"outside {bounds}")
     state = ps.solve_at(model, State(guess.u, guess.s, f_guess), f_guess,
                         {"max_iterations": 60, "step_tolerance": 1e-11, "divergence_factor": 1e3})
+    observables = model.problem.observables()
+    if not _centre_value(model, state.u) <= math.log(observables["eps_min"]) + 1e-9 < math.log(observables["eps_max"]) - 3:
+        # a cluster below the critical nucleus's size dissolves: Newton finds the homogeneous gas
+        raise ConvergenceError(f"Newton from a cluster of radius {radius:g} at f = {f_guess:.6g} did not find a centred "
+                               f"cluster (eps from {observables['eps_min']:.3g} to {observables['eps_max']:.3g}); "
+                               "start from a larger radius")
     a = diameter / 2
     halves, folds, iterations = [], [], 0
     for direction in (-1, 1):

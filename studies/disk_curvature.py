@@ -1,7 +1,7 @@
 """A round cluster in the centre of a disk: its pressure against 1/radius, extrapolated to the area rule.
 
 fig3, Gamma = 0.9. On quarter-disks (the disk's states symmetric about two diameters) of diameters D,
-the branch of centred round clusters is entered from a close-packed disk of radius 0.3 a in the
+the branch of centred round clusters is entered from a close-packed disk of radius a/2 in the
 area rule's gas (Newton at fixed f) and continued in f both ways, through the critical nucleus's
 fold to small clusters and up to f = 0.97 (`forms.round_cluster.centred_cluster`), with the
 equimolar radius R_c at every point.
@@ -24,7 +24,7 @@ import numpy as np
 from bifurcation.errors import ConvergenceError
 from forms.area_rule import binodal
 from forms.parameters import preset
-from forms.round_cluster import centred_cluster, curvature_fit
+from forms.round_cluster import centred_cluster, curvature_fit, flat_front
 from forms.spatial import marginal_k2
 from studies._common import run_study
 
@@ -46,10 +46,11 @@ def compute(points: int) -> dict:
     xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([f_gas_star]))[0]))
     cases = [(80.0, 1), (80.0, 2), (120.0, 1), (160.0, 2)][:points]
     data = {"gamma": GAMMA, "P_star": P_star, "f_gas_star": f_gas_star, "gas_decay_length": xi, "cases": []}
+    front = flat_front(params, GAMMA)
     for diameter, degree in cases:
         try:
             cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA,
-                                      radius=0.3 * diameter / 2)
+                                      radius=0.5 * diameter / 2, front=front)
         except ConvergenceError as error:
             log.info("D = %g, P%d: %s", diameter, degree, error)
             data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})

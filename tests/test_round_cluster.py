@@ -1,0 +1,68 @@
+"""A round cluster in the centre of a disk (forms.round_cluster): its pressure exceeds the area
+rule's P* by an amount that falls like 1/radius, and extrapolates to P* (the flat front)."""
+import math
+
+import numpy as np
+import pytest
+
+from forms.area_rule import binodal
+from forms.parameters import preset
+from forms.round_cluster import centred_cluster, curvature_fit, equimolar_radius
+from forms.spatial import marginal_k2
+
+GAMMA = 0.9
+
+
+def test_equimolar_radius_is_the_lever_rule_for_a_close_packed_disk():
+    # a close-packed disk of radius R in a gas at f_gas on a disk of radius a: mean filling
+    a, R, f_gas = 40.0, 13.0, 0.66
+    f = (R**2 * 1.0 + (a**2 - R**2) * f_gas) / a**2
+    assert equimolar_radius(a, f, f_gas) == pytest.approx(R, rel=1e-14)
+
+
+def test_curvature_fit_recovers_a_known_law():
+    R = np.linspace(10.0, 30.0, 12)
+    fit = curvature_fit(R, 2.4 + 1.7 / R - 3.0 / R**2, 2.4)
+    assert abs(fit["P_inf_minus_P_star"]) < 1e-12 and fit["coefficients"] == pytest.approx([1.7, -3.0], rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    params = preset("fig3")
+    star = binodal(params, GAMMA)
+    xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([float(star.f_gas[0])]))[0]))
+    result = centred_cluster(params, 80.0, 160, 1, GAMMA, radius=20.0, max_steps=80)
+    return result, float(star.P[0]), xi
+
+
+def test_the_centred_cluster_branch_is_a_dense_round_core_in_a_gas(cluster):
+    result, _, _ = cluster
+    formed = [row for row in result.rows if row["eps_centre"] < 1e-6]
+    assert len(formed) > 10
+    for row in formed:
+        # the densest point is the centre, and the state is far from homogeneous
+        assert row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]
+        assert 1.0 / (1.0 + row["eps_min"]) > 0.999999 and (1.0 - row["f_gas"]) / row["f_gas"] > 1e5 * row["eps_min"]
+    # shrinking, the cluster meets the fold of the smallest cluster that coexists with its gas
+    assert result.folds
+
+
+def test_pressure_exceeds_the_area_rule_like_one_over_the_radius_and_extrapolates_to_it(cluster):
+    result, P_star, xi = cluster
+    a = result.domain.length / 2
+    # a close-packed core, and room for the gas to reach its plateau before the wall
+    window = [row for row in result.rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]
+              and a - row["R_c"] >= 5 * xi]
+    window.sort(key=lambda row: row["R_c"])
+    R = np.array([row["R_c"] for row in window])
+    excess = np.array([row["p"] for row in window]) - P_star
+    assert len(R) >= 6 and R[-1] > 1.5 * R[0]
+    # a curved front needs a higher pressure, and less so the flatter it is
+    assert np.all(excess > 0) and np.all(np.diff(excess) < 0)
+    # first order in the curvature: (P - P*) R_c nearly constant over the window
+    product = excess * R
+    assert np.ptp(product) < 0.15 * product.mean()
+    # and the flat-front limit is the area rule: the extrapolation removes most of the excess
+    fit = curvature_fit(R, excess + P_star, P_star)
+    assert abs(fit["P_inf_minus_P_star"]) < 0.1 * excess.min()
+    assert fit["coefficients"][0] > 0
