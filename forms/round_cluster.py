@@ -53,6 +53,7 @@ class RoundCluster:
     folds: list[dict]
     seconds: float
     newton_iterations: int
+    unknowns: int
 
 
 def equimolar_radius(radius: float, f, f_gas):
@@ -184,7 +185,7 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
              diameter, cells, degree, model.problem.size() + 1, min(r["f"] for r in halves[0]),
              max(r["f"] for r in halves[1]), len(folds))
     return RoundCluster(domain, {"f": f_guess, "radius": radius}, halves[0] + halves[1], folds,
-                        time.perf_counter() - started, iterations)
+                        time.perf_counter() - started, iterations, model.problem.size() + 1)
 
 
 def curvature_fit(R_c, p, P_star: float, order: int = 2) -> dict:

@@ -57,12 +57,14 @@ def compute(points: int) -> dict:
             continue
         window = fit_window(cluster.rows, diameter / 2, xi)
         fit = curvature_fit([row["R_c"] for row in window], [row["p"] for row in window], P_star) if len(window) >= 4 else None
-        log.info("D = %g, P%d: %d points, %d in the fit, P_inf - P* = %s (%.1f s)", diameter, degree, len(cluster.rows),
-                 len(window), "n/a" if fit is None else f"{fit['P_inf_minus_P_star']:.3e}", cluster.seconds)
+        log.info("D = %g, P%d, %d unknowns: %d points, %d in the fit, P_inf - P* = %s (%.1f s, %.2f s per point)", diameter,
+                 degree, cluster.unknowns, len(cluster.rows), len(window),
+                 "n/a" if fit is None else f"{fit['P_inf_minus_P_star']:.3e}", cluster.seconds, cluster.seconds / len(cluster.rows))
         data["cases"].append({"diameter": diameter, "degree": degree, "cells": cluster.domain.cells,
                               "start": cluster.start, "folds": cluster.folds, "rows": cluster.rows,
                               "fit_range": [min(r["R_c"] for r in window), max(r["R_c"] for r in window)] if window else None,
-                              "fit": fit, "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations})
+                              "fit": fit, "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations,
+                              "unknowns": cluster.unknowns, "seconds_per_point": cluster.seconds / len(cluster.rows)})
     return data
 
 
