@@ -41,7 +41,7 @@ from bifurcation.switching import ConfirmedStability, SwitchedBranch, SwitchSett
 from forms.spatial import SpatialModel
 
 __all__ = ["STABILITY", "CONTINUATION", "SWITCH", "PhaseSeparatedBranch", "first_branch_point", "follow", "rows",
-           "state_at", "transfer", "solve_at", "plateau", "coexistence"]
+           "state_at", "transfer", "solve_at", "plateau", "coexistence", "cluster_state", "gas_decay_length"]
 
 log = logging.getLogger(__name__)
 
@@ -242,3 +242,62 @@ def coexistence(model: SpatialModel) -> dict:
     observables = model.problem.observables()
     return {"p": math.exp(float(model.problem.get_scalars()[0])), "f_gas": 1.0 / (1.0 + observables["eps_max"]),
             "eps_min": observables["eps_min"]}
+
+
+def cluster_state(params, length: float, f: float, gamma: float, cells_per_diameter: int = 4,
+                  upper: float | None = None) -> tuple[SpatialModel, PhaseSeparatedBranch, State]:
+    """The stable one-cluster state at filling f on the interval [0, length] (P1, `cells_per_diameter`):
+    returns (model, branch, state), the state corrected at f and loaded into the model.
+
+    The homogeneous branch is continued from 0.005 below the bulk spinodal to its first branch
+    point, the cos(pi x/L) mode (checked: the count goes from 0 to 1 there), and the branch
+    switched there (the cluster at x = 0) is followed through its fold to f, up to `upper`
+    (default f + 0.05).
+
+    Why from below the bulk spinodal: beyond it the homogeneous state is already unstable to the
+    longest modes, and the first change of the count that a continuation started there finds is
+    a shorter mode's. With R = 0 at Gamma = 0.9 the bulk spinodal is f = 0.7847; from f = 0.79 on
+    L = 200 the first change is cos(5 pi x/L) (4 -> 5 unstable), whose branch carries two and a
+    half clusters with gas stretches only ~40 wide, whose plateau is then 8e-4 off the area rule.
+    Why the homogeneous continuation stops halfway to the cos(2 pi x/L) branch point (the
+    dispersion relation's): beyond it there is nothing to find here, and next to the spinodal of
+    long boxes the steps through the crowd of later branch points fail (L = 400: the
+    bordered solves from f = 0.7905 on).
+    """
+    from forms.homogeneous import spinodal
+    from forms.spatial import Domain, finite_size_spinodal, spatial_model
+
+    start = float(spinodal(params, gamma).f[0]) - 0.005
+    first, second = (finite_size_spinodal(params, n * math.pi / length, gamma) for n in (1, 2))
+    model = spatial_model(params, Domain(1, "interval", length, None, round(cells_per_diameter * length), 1),
+                          start, gamma)
+    stability = StabilitySolver(model.problem, STABILITY)
+    try:
+        _, point = first_branch_point(model, (start, 0.5 * (first + second)), stability)
+    finally:
+        stability.destroy()
+    if (point.count_before, point.count_after) != (0, 1):
+        raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is not the first mode's: the unstable "
+                               f"count goes from {point.count_before} to {point.count_after}")
+    (branch,) = follow(model, point, (0.5 * start, f + 0.05 if upper is None else upper), stability=False,
+                       keep_states=True, switch_settings=SwitchSettings(**{**vars(SWITCH), "signs": (1,)}))
+    return model, branch, state_at(model, branch, f)
+
+
+def gas_decay_length(params, gamma: float) -> float:
+    """sqrt(F/Phi_zeta) at the area rule's gas (P*, f_gas*): how far from a front the gas profile
+    takes to relax (zeta - zeta_g ~ exp(-x/ell), linearised (F zeta')' = Phi about the plateau).
+
+    Why: on a finite interval the gas stretch between the front and the wall is about
+    D = L (1 - f)/(1 - f_gas*) long, and the plateau at the wall misses f_gas* by ~exp(-D/ell):
+    the finite-size error of f_gas falls exponentially in L at the rate (1 - f)/((1 - f_gas*) ell).
+    """
+    from forms import closures as cl
+    from forms.area_rule import binodal
+
+    star = binodal(params, gamma)
+    eps, P = float(star.eps_gas[0]), float(star.P[0])
+    k = cl.Coefficients.from_parameters(params, gamma)
+    step = cl.COMPLEX_STEP * eps
+    phi_zeta = cl.source(eps + 1j * step, P, k).imag / step
+    return math.sqrt(cl.flux_coefficient(eps, P, k) / phi_zeta)

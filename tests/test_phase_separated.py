@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from bifurcation.eigen import StabilitySolver
-from bifurcation.switching import SwitchSettings
 from forms import phase_separated as ps
 from forms.area_rule import binodal
 from forms.parameters import preset
@@ -57,19 +56,16 @@ def test_both_switched_branches_are_inhomogeneous_subcritical_and_stable_after_t
     assert abs(plus.folds[0]["p"] - minus.folds[0]["p"]) < 1e-7
 
 
-def _errors_at(params, length, f=0.8):
-    """P and f_gas at filling f on the stable phase-separated branch, and their errors against the
+def _errors_at(params, gamma, length, f=0.8):
+    """P and f_gas at filling f on the stable one-cluster branch, and their errors against the
     area rule: P1 at 4, 8 and 16 cells per diameter, P2 at 4, 8 and 16, each by Newton from the
     4-cell P1 state carried to the finer mesh."""
-    star = binodal(params, GAMMA)
-    coarse, point = _branch_point(params, length, int(4 * length))
-    (branch,) = ps.follow(coarse, point, (0.5, 0.85), stability=False, keep_states=True,
-                          switch_settings=SwitchSettings(amplitude=0.025, signs=(1,)))
-    state = ps.state_at(coarse, branch, f)
+    star = binodal(params, gamma)
+    coarse, _, state = ps.cluster_state(params, length, f, gamma)
     values, errors = {}, {}
     for degree in (1, 2):
         for per_diameter in (4, 8, 16):
-            fine = spatial_model(params, Domain(1, "interval", length, None, int(per_diameter * length), degree), f, GAMMA)
+            fine = spatial_model(params, Domain(1, "interval", length, None, int(per_diameter * length), degree), f, gamma)
             ps.solve_at(fine, ps.transfer(coarse, state, fine), f)
             c = ps.coexistence(fine)
             values[degree, per_diameter] = np.array([c["p"], c["f_gas"]])
@@ -85,18 +81,38 @@ def _rates(values, degree):
     return np.log2(coarse / fine)
 
 
-@pytest.mark.parametrize("R", [pytest.param(0.0885, marks=pytest.mark.mpi), 0.0])
-def test_pde_reproduces_the_area_rule_at_the_elements_rate(R):
-    values, errors = _errors_at(preset("fig3", R=R), 200.0)
-    assert np.all(np.abs(_rates(values, 1) - 2) < 0.2)  # P1: h^2
-    assert np.all(np.abs(_rates(values, 2) - 4) < 0.5)  # P2: h^4
+@pytest.mark.parametrize("R, gamma", [pytest.param(0.0885, 0.9, marks=pytest.mark.mpi), (0.0, 0.9), (0.0885, 0.8),
+                                      (0.0, 0.8)])
+def test_pde_reproduces_the_area_rule_at_the_elements_rate(R, gamma):
+    values, errors = _errors_at(preset("fig3", R=R), gamma, 200.0)
+    for degree, order, slack in ((1, 2, 0.2), (2, 4, 0.5)):
+        assert np.all(np.abs(_rates(values, degree) - order) < slack)
+        # the error against the area rule itself falls at that rate: at L = 200 the gas between
+        # the front and the wall is ~100 diameters wide, ~30 decay lengths, so nothing but the
+        # mesh is left of it
+        for coarse, fine in ((4, 8), (8, 16)):
+            assert np.all(np.abs(np.log2(errors[degree, coarse] / errors[degree, fine]) - order) < slack)
     assert np.all(errors[1, 8] < 1e-3)
-    if R:
-        assert np.all(errors[2, 8] < 1e-5)
-        assert np.all(errors[1, 16] < errors[1, 8] / 3.5)  # the error itself falls, not only the differences
-    else:
-        # Without inelastic loss the domain's finite size shows at L = 200: P is 6e-6 and f_gas 8e-4
-        # below the area rule on every mesh and degree (the differences between meshes are ~1e-9)
-        assert errors[2, 8][0] < 1e-5
-        finite_size = values[2, 16] - values[2, 8]
-        assert np.all(np.abs(finite_size) < 1e-8) and 5e-4 < errors[2, 16][1] < 1e-3
+    assert np.all(errors[2, 8] < 1e-5)
+
+
+@pytest.mark.parametrize("R", [0.0885, 0.0])
+def test_gas_plateau_approaches_the_area_rule_exponentially_in_L(R):
+    """On short intervals the gas between the front and the wall, D = L (1 - f)/(1 - f_gas*)
+    long, has not relaxed to its plateau: f_gas - f_gas* ~ exp(-D/ell), ell = sqrt(F/Phi_zeta)
+    at the area rule's gas (`ps.gas_decay_length`, 0D closures). The measured rate in L against
+    that prediction (P2 at 8 cells per diameter, whose own error is far below these)."""
+    params, f = preset("fig3", R=R), 0.8
+    star = binodal(params, GAMMA)
+    lengths = np.array([30.0, 40.0, 50.0])
+    excess = []
+    for length in lengths:
+        coarse, _, state = ps.cluster_state(params, length, f, GAMMA)
+        fine = spatial_model(params, Domain(1, "interval", length, None, int(8 * length), 2), f, GAMMA)
+        ps.solve_at(fine, ps.transfer(coarse, state, fine), f)
+        excess.append(ps.coexistence(fine)["f_gas"] - star.f_gas[0])
+    excess = np.array(excess)
+    assert np.all(excess > 0)  # the wall's gas is the front's tail: denser than the plateau
+    rate = (1 - f) / ((1 - star.f_gas[0]) * ps.gas_decay_length(params, GAMMA))
+    measured = -np.diff(np.log(excess)) / np.diff(lengths)
+    assert np.all(np.abs(measured / rate - 1) < 5e-3)
