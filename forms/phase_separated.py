@@ -26,6 +26,7 @@ interpolated on the dof coordinates) as the start of a Newton solve at fixed f t
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -252,17 +253,20 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     The homogeneous branch is continued from 0.005 below the bulk spinodal to its first branch
     point, the cos(pi x/L) mode (checked: the count goes from 0 to 1 there), and the branch
     switched there (the cluster at x = 0) is followed through its fold to f, up to `upper`
-    (default f + 0.05).
+    (default 0.01 beyond f or the branch point, whichever is larger), with up to 2 L points (the branch takes ~L points from its branch point to
+    f = 0.8 at Gamma = 0.9).
 
     Why from below the bulk spinodal: beyond it the homogeneous state is already unstable to the
     longest modes, and the first change of the count that a continuation started there finds is
     a shorter mode's. With R = 0 at Gamma = 0.9 the bulk spinodal is f = 0.7847; from f = 0.79 on
     L = 200 the first change is cos(5 pi x/L) (4 -> 5 unstable), whose branch carries two and a
-    half clusters with gas stretches only ~40 wide, whose plateau is then 8e-4 off the area rule.
+    half clusters, each in a cell of 40 diameters: its P and f_gas are those of the one-cluster
+    state at L = 40, whose gas plateau is 8e-4 off the area rule.
     Why the homogeneous continuation stops halfway to the cos(2 pi x/L) branch point (the
-    dispersion relation's): beyond it there is nothing to find here, and next to the spinodal of
-    long boxes the steps through the crowd of later branch points fail (L = 400: the
-    bordered solves from f = 0.7905 on).
+    dispersion relation's): beyond it there is nothing to find here, and among the closely spaced
+    branch points of long boxes MUMPS's workspace estimate falls short (INFOG(1) = -9 from
+    f = 0.7905 on at L = 400; at L = 800 already between the first and second branch points,
+    cured by -bif_corrector_mat_mumps_icntl_14 300).
     """
     from forms.homogeneous import spinodal
     from forms.spatial import Domain, finite_size_spinodal, spatial_model
@@ -279,8 +283,13 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     if (point.count_before, point.count_after) != (0, 1):
         raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is not the first mode's: the unstable "
                                f"count goes from {point.count_before} to {point.count_after}")
-    (branch,) = follow(model, point, (0.5 * start, f + 0.05 if upper is None else upper), stability=False,
-                       keep_states=True, switch_settings=SwitchSettings(**{**vars(SWITCH), "signs": (1,)}))
+    settings = dataclasses.replace(CONTINUATION, max_steps=max(CONTINUATION.max_steps, round(2 * length)))
+    # the corrector's basin at the branch point shrinks like L^-2 (see SWITCH): at L = 800,
+    # Gamma = 0.8 it is entered only below h = 4e-4, the smallest amplitude of SWITCH's retries
+    switch_settings = dataclasses.replace(SWITCH, signs=(1,), retries=SWITCH.retries + 2)
+    upper = max(f, point.value) + 0.01 if upper is None else upper
+    (branch,) = follow(model, point, (0.5 * start, upper), settings, switch_settings=switch_settings, stability=False,
+                       keep_states=True)
     return model, branch, state_at(model, branch, f)
 
 
