@@ -290,7 +290,13 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     upper = max(f, point.value) + 0.01 if upper is None else upper
     (branch,) = follow(model, point, (0.5 * start, upper), settings, switch_settings=switch_settings, stability=False,
                        keep_states=True)
-    return model, branch, state_at(model, branch, f)
+    try:
+        return model, branch, state_at(model, branch, f)
+    except InputError:
+        # a branch that stopped before f (kept by `follow` with its error): that error is the reason
+        if branch.switched.error is None:
+            raise
+        raise ConvergenceError(branch.switched.error) from None
 
 
 def gas_decay_length(params, gamma: float) -> float:
