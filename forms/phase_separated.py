@@ -39,7 +39,10 @@ from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.events import Fold
 from bifurcation.newton import LinearSystem, State, correct
 from bifurcation.switching import ConfirmedStability, SwitchedBranch, SwitchSettings, switch
-from forms.spatial import SpatialModel
+from forms import closures as cl
+from forms.area_rule import binodal
+from forms.homogeneous import spinodal
+from forms.spatial import Domain, SpatialModel, finite_size_spinodal, spatial_model
 
 __all__ = ["STABILITY", "CONTINUATION", "SWITCH", "PhaseSeparatedBranch", "first_branch_point", "follow", "rows",
            "state_at", "transfer", "solve_at", "plateau", "coexistence", "cluster_state", "gas_decay_length"]
@@ -253,8 +256,8 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     The homogeneous branch is continued from 0.005 below the bulk spinodal to its first branch
     point, the cos(pi x/L) mode (checked: the count goes from 0 to 1 there), and the branch
     switched there (the cluster at x = 0) is followed through its fold to f, up to `upper`
-    (default 0.01 beyond f or the branch point, whichever is larger), with up to 2 L points (the branch takes ~L points from its branch point to
-    f = 0.8 at Gamma = 0.9).
+    (default 0.01 beyond f or the branch point, whichever is larger), with up to 2 L points (the
+    branch takes ~L points from its branch point to f = 0.8 at Gamma = 0.9).
 
     Why from below the bulk spinodal: beyond it the homogeneous state is already unstable to the
     longest modes, and the first change of the count that a continuation started there finds is
@@ -265,12 +268,9 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     Why the homogeneous continuation stops halfway to the cos(2 pi x/L) branch point (the
     dispersion relation's): beyond it there is nothing to find here, and among the closely spaced
     branch points of long boxes MUMPS's workspace estimate falls short (INFOG(1) = -9 from
-    f = 0.7905 on at L = 400; at L = 800 already between the first and second branch points,
-    cured by -bif_corrector_mat_mumps_icntl_14 300).
+    f = 0.7905 on at L = 400); at L = 800 it does so already between the first and second branch
+    points, where the caller needs more workspace (-bif_corrector_mat_mumps_icntl_14 300).
     """
-    from forms.homogeneous import spinodal
-    from forms.spatial import Domain, finite_size_spinodal, spatial_model
-
     start = float(spinodal(params, gamma).f[0]) - 0.005
     first, second = (finite_size_spinodal(params, n * math.pi / length, gamma) for n in (1, 2))
     model = spatial_model(params, Domain(1, "interval", length, None, round(cells_per_diameter * length), 1),
@@ -307,9 +307,6 @@ def gas_decay_length(params, gamma: float) -> float:
     D = L (1 - f)/(1 - f_gas*) long, and the plateau at the wall misses f_gas* by ~exp(-D/ell):
     the finite-size error of f_gas falls exponentially in L at the rate (1 - f)/((1 - f_gas*) ell).
     """
-    from forms import closures as cl
-    from forms.area_rule import binodal
-
     star = binodal(params, gamma)
     eps, P = float(star.eps_gas[0]), float(star.P[0])
     k = cl.Coefficients.from_parameters(params, gamma)
