@@ -10,7 +10,6 @@ flushed and synced, as they are found.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time

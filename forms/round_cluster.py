@@ -94,20 +94,9 @@ class FlatFront:
 
 
 def flat_front(params: ModelParameters, gamma: float, length: float = 100.0, f: float = 0.8) -> FlatFront:
-    """The stable 1D phase-separated state at filling f on an interval (P1, 4 cells per diameter):
-    switched at its first branch point and followed through its fold (`forms.phase_separated`)."""
-    from bifurcation.eigen import StabilitySolver
-
-    model = spatial_model(params, Domain(1, "interval", length, None, int(4 * length), 1), f - 0.01, gamma)
-    solver = StabilitySolver(model.problem, ps.STABILITY)
-    try:
-        # the first branch point of L = 100 lies just beyond the bulk spinodal (f = 0.8098 at Gamma = 0.9)
-        _, point = ps.first_branch_point(model, (f - 0.01, f + 0.03), solver)
-    finally:
-        solver.destroy()
-    (branch,) = ps.follow(model, point, (0.5, f + 0.02), stability=False, keep_states=True,
-                          switch_settings=ps.SwitchSettings(amplitude=ps.SWITCH.amplitude, signs=(1,)))
-    state = ps.state_at(model, branch, f)
+    """The stable 1D one-cluster state at filling f on an interval (P1, 4 cells per diameter,
+    `forms.phase_separated.cluster_state`), its cluster at x = 0."""
+    model, branch, state = ps.cluster_state(params, length, f, gamma)
     x, u = ps._gathered_profile(model, state.u)
     c = ps.coexistence(model)
     branch.destroy()

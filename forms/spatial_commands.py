@@ -232,6 +232,12 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
     if args.switch_at is None:
         chosen = [next((i for i, entry in enumerate(bifurcations[:len(points)])
                         if _switchable(model.domain, entry) is None), 0)]
+        if bifurcations[chosen[0]]["n_unstable_before"] > 0 and chosen[0] == 0:
+            # the homogeneous state was unstable from the start: the lower modes' branch points lie
+            # below --f-start, and the one switched at is a higher mode's (several clusters)
+            log.warning("the first branch point found (mode %s) has %d unstable mode(s) below it: --f-start %g lies "
+                        "beyond the branch points of the lower modes; start lower to switch at the first mode",
+                        bifurcations[0]["mode"], bifurcations[0]["n_unstable_before"], args.f_start)
     else:
         chosen = list(range(len(points))) if args.switch_at == "all" else args.switch_at
         missing = [i for i in chosen if i >= len(points)]

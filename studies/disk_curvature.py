@@ -16,7 +16,6 @@ time; plot: P against 1/R_c with the fits and P*, and P - P* against R_c on loga
 from __future__ import annotations
 
 import logging
-import math
 import sys
 
 import numpy as np
@@ -25,7 +24,7 @@ from bifurcation.errors import ConvergenceError
 from forms.area_rule import binodal
 from forms.parameters import preset
 from forms.round_cluster import centred_cluster, curvature_fit, flat_front
-from forms.spatial import marginal_k2
+from forms.phase_separated import gas_decay_length
 from studies._common import run_study
 
 GAMMA = 0.9
@@ -43,7 +42,7 @@ def compute(points: int) -> dict:
     params = preset("fig3")
     star = binodal(params, GAMMA)
     P_star, f_gas_star = float(star.P[0]), float(star.f_gas[0])
-    xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([f_gas_star]))[0]))
+    xi = gas_decay_length(params, GAMMA)
     cases = [(80.0, 1), (80.0, 2), (120.0, 1), (160.0, 2)][:points]
     data = {"gamma": GAMMA, "P_star": P_star, "f_gas_star": f_gas_star, "gas_decay_length": xi, "cases": []}
     front = flat_front(params, GAMMA)

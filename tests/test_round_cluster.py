@@ -1,6 +1,5 @@
 """A round cluster in the centre of a disk (forms.round_cluster): its pressure exceeds the area
 rule's P* by an amount that falls like 1/radius, and extrapolates to P* (the flat front)."""
-import math
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ import pytest
 from forms.area_rule import binodal
 from forms.parameters import preset
 from forms.round_cluster import centred_cluster, curvature_fit, equimolar_radius
-from forms.spatial import marginal_k2
+from forms.phase_separated import gas_decay_length
 
 GAMMA = 0.9
 
@@ -30,7 +29,7 @@ def test_curvature_fit_recovers_a_known_law():
 def cluster():
     params = preset("fig3")
     star = binodal(params, GAMMA)
-    xi = 1.0 / math.sqrt(-float(marginal_k2(params, np.array([float(star.f_gas[0])]))[0]))
+    xi = gas_decay_length(params, GAMMA)
     result = centred_cluster(params, 80.0, 160, 1, GAMMA, radius=20.0, max_steps=80)
     return result, float(star.P[0]), xi
 
