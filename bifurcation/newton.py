@@ -81,6 +81,9 @@ def linear_solver(comm, prefix: str, tdim: int) -> PETSc.KSP:
     return ksp
 
 
+WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation counts as failed
+
+
 def mumps_defaults(prefix: str) -> None:
     """MUMPS's settings for bordered matrices, under `prefix` unless the user set them. Called just
     before the first factorisation, so that every option set is read (PETSc reports options set
@@ -270,14 +273,37 @@ class BorderedSolver:
             y = xy[n:]
         else:
             self.matrix.join(f, g, self._rhs)
-            (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
-            reason = self.ksp.getConvergedReason()
+            for _ in range(WORKSPACE_RETRIES + 1):
+                (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
+                reason = self.ksp.getConvergedReason()
+                if reason >= 0 or not self._more_workspace():
+                    break
             if reason < 0:
                 raise np.linalg.LinAlgError(f"bordered solve failed (KSP reason {reason})")
             y = self.matrix.split(self._out, x)
         self.counts["solve"] += 1
         self.seconds["solve"] += time.perf_counter() - started
         return x, y
+
+    def _more_workspace(self) -> bool:
+        """After a failed factorisation: if MUMPS ran out of workspace (INFOG(1) = -8 or -9: its
+        estimate from the analysis fell short once pivoting delayed rows of the border's zero
+        block), double ICNTL(14) and factorise again from the analysis on; True if it did."""
+        pc = self.ksp.getPC()
+        if pc.getFactorSolverType() != "mumps":
+            return False
+        factor = pc.getFactorMatrix()
+        code = factor.getMumpsInfog(1)
+        if code not in (-8, -9):
+            return False
+        relaxation = 2 * max(factor.getMumpsIcntl(14), 20)
+        log.info("MUMPS workspace too small (INFOG(1) = %d): ICNTL(14) -> %d, factorising again", code, relaxation)
+        PETSc.Options()[f"{self.prefix}mat_mumps_icntl_14"] = relaxation
+        self.counts["workspace_retries"] = self.counts.get("workspace_retries", 0) + 1
+        pc.reset()
+        self.ksp.setOperators(self.matrix.mat)
+        self.ksp.setUp()
+        return True
 
     def destroy(self) -> None:
         self.ksp.destroy()

@@ -268,8 +268,8 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     Why the homogeneous continuation stops halfway to the cos(2 pi x/L) branch point (the
     dispersion relation's): beyond it there is nothing to find here, and among the closely spaced
     branch points of long boxes MUMPS's workspace estimate falls short (INFOG(1) = -9 from
-    f = 0.7905 on at L = 400); at L = 800 it does so already between the first and second branch
-    points, where the caller needs more workspace (-bif_corrector_mat_mumps_icntl_14 300).
+    f = 0.7905 on at L = 400, and at L = 800 already between the first and second branch points;
+    the corrector then factorises again with more, `newton.BorderedSolver`), a cost for nothing.
     """
     start = float(spinodal(params, gamma).f[0]) - 0.005
     first, second = (finite_size_spinodal(params, n * math.pi / length, gamma) for n in (1, 2))

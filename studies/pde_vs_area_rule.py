@@ -78,9 +78,6 @@ def _second_finest(entry: dict) -> dict:
 
 
 def compute(points: int) -> dict:
-    # MUMPS's workspace estimate falls short next to the bulk spinodal of the longest box (INFOG(1)
-    # = -9 between the first two branch points at L = 800 with the engine's 100%)
-    default_option("bif_corrector_mat_mumps_icntl_14", 300)
     data = {"f": FILLING, "cases": []}
     for R, gamma in CASES:
         params = preset("fig3", R=R)
