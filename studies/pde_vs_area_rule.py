@@ -22,7 +22,6 @@ import time
 import numpy as np
 
 from bifurcation.errors import ConvergenceError
-from bifurcation.newton import default_option
 from forms import phase_separated as ps
 from forms.area_rule import binodal
 from forms.parameters import preset
