@@ -52,7 +52,10 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                             "order they are found, or at all (default: the first; on the disk the first "
                             "axisymmetric one)")
     group.add_argument("--switch-stop", type=number("0 < f < 1"), default=0.97, metavar="F",
-                       help="the switched branches are followed in f up to F (default 0.97), and down to --f-start")
+                       help="the switched branches are followed in f up to F (default 0.97)")
+    group.add_argument("--switch-low", type=number("0 < f < 1"), default=None, metavar="F",
+                       help="and down to F (default --f-start): a subcritical branch leaves backwards and "
+                            "turns at a fold that can lie far below its branch point")
     add_resume_argument(parser)
     add_model_options(parser)
 
@@ -96,6 +99,8 @@ def _run(args: argparse.Namespace) -> Report:
             raise InputError(f"{option} {value!r} is outside the allowed range: 0 < f < 1")
     if args.f_start == args.f_stop:
         raise InputError("--f-start and --f-stop must differ")
+    if args.switch_low is not None and args.switch_low >= args.switch_stop:
+        raise InputError(f"--switch-low {args.switch_low!r} must lie below --switch-stop {args.switch_stop!r}")
     if not 1e-6 <= args.step <= 0.2:
         raise InputError(f"--step {args.step!r} is outside the allowed range: 1e-6 <= step <= 0.2")
     domain = _domain(args)
@@ -257,7 +262,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
             log.warning("no switching at branch point %d (f = %.10f, mode %s): %s", at, point.value, entry["mode"], refused)
             records.append({"error": f"not switched: {refused}", "from_branch_point": at})
             continue
-        low, high = min(args.f_start, args.f_stop), max(args.switch_stop, point.value)
+        low = min(min(args.f_start, args.f_stop) if args.switch_low is None else args.switch_low, point.value)
+        high = max(args.switch_stop, point.value)
         log.info("switching at branch point %d, the %s at f = %.10f (mode %s), onto the phase-separated branches "
                  "(f from %g to %g)", at, point.kind, point.value, entry["mode"], low, high)
         try:
@@ -282,6 +288,9 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
                 continue
             index = len(_followed({"branches": records}))
             records.append(record)
+            if phase.switched.leaves < 0 and not phase.folds and min(record["f"]) <= low:
+                log.warning("switched branch %d left its branch point backwards and reached f = %g without turning: "
+                            "its fold lies lower (lower --switch-low)", index, low)
             for fold in phase.folds:
                 bifurcations.append({"kind": "fold", "f": fold["f"], "p": fold["p"], "branch": index, "multiplicity": 1,
                                      "k": None})
@@ -405,6 +414,11 @@ def _plot_branch(data: dict, path: Path) -> None:
         axes.plot([b["f"] for b in points], [b["p"] for b in points], "o", color="C3", ms=5, label="branch points")
     if folds:
         axes.plot([b["f"] for b in folds], [b["p"] for b in folds], "^", color="k", ms=6, label="folds")
+    # where a switched branch's unstable count changes away from a fold: its own branch points
+    secondary = [c for b in _followed(data) for c in b["stability_changes"] if c["kind"] != "fold"]
+    if secondary:
+        axes.plot([c["f"] for c in secondary], [c["p"] for c in secondary], "o", mfc="none", color="C3", ms=6,
+                  label="branch points of switched branches")
     if data.get("binodal"):
         axes.axhline(data["binodal"]["P"], color="0.4", lw=0.8, ls=":", label=f"area rule P* = {data['binodal']['P']:.6g}")
     axes.set_xlabel(r"filling fraction $f$")
