@@ -9,7 +9,8 @@ Points count for the fit where the cluster is formed (its centre the densest poi
 close-packed) and
 the gas around it has room to reach its plateau (a gap a - R_c of at least 5 gas decay lengths
 xi = 1/sqrt(Phi_zeta/F) at f_gas*, so that the wall does not squeeze it). There P is fitted by
-P_inf + c_1/R_c + c_2/R_c^2 (`curvature_fit`) and P_inf compared with P* of the area rule.
+P_inf + c_1/R_c + c_2/R_c^2 (`curvature_fit`) and P_inf compared with P* of the area rule, for
+windows starting at R_c = 0 (every formed cluster), 20 and 30.
 Cells of size 0.5 (2 per diameter), P1 and P2. JSON: per disk and degree the branch, the fit, its
 time; plot: P against 1/R_c with the fits and P*, and P - P* against R_c on logarithmic axes.
 """
@@ -32,10 +33,17 @@ CELLS_PER_DIAMETER = 2
 log = logging.getLogger(__name__)
 
 
-def fit_window(rows: list[dict], radius: float, xi: float) -> list[dict]:
-    """The points of a formed cluster with room for the gas (see the module's docstring)."""
-    return [row for row in rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]
-            and radius - row["R_c"] >= 5 * xi]
+def centred(rows: list[dict]) -> list[dict]:
+    """The points whose densest point is the centre, packed (below 1e-6): a formed round cluster."""
+    return [row for row in rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]]
+
+
+def fit_window(rows: list[dict], radius: float, xi: float, smallest: float = 0.0) -> list[dict]:
+    """The formed clusters of radius at least `smallest` with room for the gas (see the module's docstring)."""
+    return [row for row in centred(rows) if radius - row["R_c"] >= 5 * xi and row["R_c"] >= smallest]
+
+
+SMALLEST = (0.0, 20.0, 30.0)  # the fit windows' lower ends in R_c: the extrapolation's dependence on them
 
 
 def compute(points: int) -> dict:
@@ -54,15 +62,22 @@ def compute(points: int) -> dict:
             log.info("D = %g, P%d: %s", diameter, degree, error)
             data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})
             continue
-        window = fit_window(cluster.rows, diameter / 2, xi)
-        fit = curvature_fit([row["R_c"] for row in window], [row["p"] for row in window], P_star) if len(window) >= 4 else None
-        log.info("D = %g, P%d, %d unknowns: %d points, %d in the fit, P_inf - P* = %s (%.1f s, %.2f s per point)", diameter,
-                 degree, cluster.unknowns, len(cluster.rows), len(window),
-                 "n/a" if fit is None else f"{fit['P_inf_minus_P_star']:.3e}", cluster.seconds, cluster.seconds / len(cluster.rows))
+        fits = []
+        for smallest in SMALLEST:
+            window = fit_window(cluster.rows, diameter / 2, xi, smallest)
+            if len(window) < 6:
+                continue
+            R = [row["R_c"] for row in window]
+            fit = curvature_fit(R, [row["p"] for row in window], P_star)
+            fits.append({**fit, "R_range": [min(R), max(R)]})
+            log.info("D = %g, P%d, R_c in [%.1f, %.1f] (%d points): P_inf - P* = %.3e, c_1 = %.4f", diameter, degree,
+                     min(R), max(R), len(R), fit["P_inf_minus_P_star"], fit["coefficients"][0])
+        log.info("D = %g, P%d, %d unknowns: %d points, %d Newton iterations, %.1f s (%.2f s per point)", diameter, degree,
+                 cluster.unknowns, len(cluster.rows), cluster.newton_iterations, cluster.seconds,
+                 cluster.seconds / len(cluster.rows))
         data["cases"].append({"diameter": diameter, "degree": degree, "cells": cluster.domain.cells,
-                              "start": cluster.start, "folds": cluster.folds, "rows": cluster.rows,
-                              "fit_range": [min(r["R_c"] for r in window), max(r["R_c"] for r in window)] if window else None,
-                              "fit": fit, "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations,
+                              "start": cluster.start, "folds": cluster.folds, "rows": cluster.rows, "fits": fits,
+                              "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations,
                               "unknowns": cluster.unknowns, "seconds_per_point": cluster.seconds / len(cluster.rows)})
     return data
 
@@ -74,24 +89,25 @@ def plot(data: dict):
     import matplotlib.pyplot as plt
 
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.6))
+    P_star = data["P_star"]
     for i, case in enumerate(c for c in data["cases"] if "rows" in c):
         color = f"C{i}"
         label = f"D = {case['diameter']:g}, P{case['degree']}"
-        rows = [row for row in case["rows"] if row["R_c"] > 0]
+        rows = sorted(centred(case["rows"]), key=lambda row: row["R_c"])
         R = np.array([row["R_c"] for row in rows])
         p = np.array([row["p"] for row in rows])
-        left.plot(1 / R, p, ".", color=color, ms=3, label=f"{label}: branch")
-        right.loglog(R, np.abs(p - data["P_star"]), ".", color=color, ms=3, label=label)
-        if case["fit"]:
-            lo, hi = case["fit_range"]
+        left.plot(1 / R, p, ".", color=color, ms=3, label=f"{label}: centred clusters")
+        right.loglog(R, p - P_star, ".", color=color, ms=3, label=label)
+        if case["fits"]:
+            fit = case["fits"][0]
+            lo, hi = fit["R_range"]
             x = np.linspace(0.0, 1 / lo, 100)
-            c = [case["fit"]["P_inf"], *case["fit"]["coefficients"]]
-            left.plot(x, np.polynomial.polynomial.polyval(x, c), "-", color=color, lw=1,
-                      label=f"fit on R_c in [{lo:.3g}, {hi:.3g}]: P_inf - P* = {case['fit']['P_inf_minus_P_star']:.2e}")
-    left.axhline(data["P_star"], color="k", lw=0.8, ls=":", label=f"area rule P* = {data['P_star']:.6g}")
+            left.plot(x, np.polynomial.polynomial.polyval(x, [fit["P_inf"], *fit["coefficients"]]), "-", color=color,
+                      lw=1, label=f"fit on R_c in [{lo:.3g}, {hi:.3g}]: P_inf - P* = {fit['P_inf_minus_P_star']:.2e}")
+    left.axhline(P_star, color="k", lw=0.8, ls=":", label=f"area rule P* = {P_star:.6g}")
     left.set(xlabel="1 / R_c (equimolar radius)", ylabel="p", title="centred round cluster: pressure against curvature",
              xlim=(0, None))
-    right.set(xlabel="R_c", ylabel="|p - P*|", title="approach to the flat front")
+    right.set(xlabel="R_c", ylabel="p - P*", title="the excess over the area rule (points with p > P*)")
     for ax in (left, right):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
