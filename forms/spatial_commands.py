@@ -407,7 +407,8 @@ def _plot_branch(data: dict, path: Path) -> None:
     h = data["homogeneous"]
     _stability_styled(axes, h["f"], h["p"], h["n_unstable"], "C0", "homogeneous")
     for i, b in enumerate(_followed(data)):
-        _stability_styled(axes, b["f"], b["p"], b["n_unstable"], f"C{i + 1}", f"switched, sign {b['sign']:+d}")
+        _stability_styled(axes, b["f"], b["p"], b["n_unstable"], f"C{i + 1}",
+                          f"branch {i} (from branch point {b['from_branch_point']}, sign {b['sign']:+d})")
     points = [b for b in data["bifurcations"] if b["kind"] != "fold"]
     folds = [b for b in data["bifurcations"] if b["kind"] == "fold"]
     if points:
