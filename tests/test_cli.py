@@ -294,3 +294,69 @@ def test_the_0d_commands_do_not_load_mpi_petsc_or_dolfinx():
             "print(sorted(m for m in ('mpi4py', 'petsc4py', 'dolfinx', 'matplotlib') if m in sys.modules), status)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert run.stdout.strip().splitlines()[-1] == "[] 0", run.stderr
+
+
+def test_switch_at_takes_all_or_indices():
+    from bifurcation.cli import build_parser, load_commands
+
+    parser = build_parser(load_commands())
+    parse = lambda text: parser.parse_args(["branches", "--switch-at", text]).switch_at
+    assert parse("all") == "all" and parse("2,0,2") == [0, 2] and parse("3") == [3]
+    assert parser.parse_args(["branches"]).switch_at is None  # the default is decided once the branch points are known
+
+
+@pytest.mark.parametrize("value", ["-1", "x", "1,-1", "0,,2", ""])
+def test_switch_at_refuses_what_is_not_an_index(value):
+    run = granular_bif("branches", "--switch-at", value, "--no-switch")
+    assert run.returncode == 2 and run.stdout == ""
+    (line,) = run.stderr.strip().splitlines()
+    assert "--switch-at" in line and "Traceback" not in run.stderr
+
+
+def test_switch_at_beyond_the_branch_points_is_skipped_and_the_rest_is_written(tmp_path):
+    # 1D, L = 50, f up to 0.84: the dispersion relation puts the modes cos(i pi x/L), i = 1, 2, 3
+    # there, so 5 does not exist and 0 does
+    run = granular_bif("branches", "--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84",
+                       "--switch-stop", "0.88", "--switch-at", "0,5", "--json", "--quiet", "--out", str(tmp_path / "out"))
+    assert run.returncode == 0, run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if "--switch-at" in line]
+    assert "5" in warning and "skipped" in warning
+    data = json.loads((tmp_path / "out" / "branches.json").read_text())
+    assert data == json.loads(run.stdout)
+    points = [b for b in data["bifurcations"] if b["kind"] != "fold"]
+    assert len(points) == 3 and len(data["homogeneous"]["f"]) > 3
+    assert [(b["from_branch_point"], b["sign"]) for b in data["branches"]] == [(0, 1), (0, -1)]
+    assert all(b["error"] is None and len(b["f"]) > 3 for b in data["branches"])
+
+
+# the first zeros of J_m' (Abramowitz & Stegun 9.5), m = 1, 2, 0: the disk's first Neumann modes
+DISK_MODES = {"m = 1": 1.8411838, "m = 2": 3.0542369, "m = 0": 3.8317060}
+
+
+def _disk(*args):
+    run = granular_bif("branches", "--dim", "2", "--domain", "disk", "--length", "16", "--f-start", "0.8", *args,
+                       "--json", "--quiet")
+    assert run.returncode == 0, run.stderr
+    data = json.loads(run.stdout)
+    points = [b for b in data["bifurcations"] if b["kind"] != "fold"]
+    radius = 8.0
+    # which Bessel zero each branch point's computed k is (P1 at cell size 0.5: within 0.5%)
+    named = [next(name for name, zero in DISK_MODES.items() if abs(b["k"] * radius / zero - 1) < 5e-3) for b in points]
+    return run, data, points, named
+
+
+def test_disk_switches_by_default_at_its_first_axisymmetric_branch_point():
+    _, data, points, named = _disk("--f-stop", "0.915", "--switch-stop", "0.92")
+    # m = 1 and m = 2 (double, rotations) turn unstable before m = 0
+    assert named == ["m = 1", "m = 2", "m = 0"] and [b["multiplicity"] for b in points] == [2, 2, 1]
+    assert {b["from_branch_point"] for b in data["branches"]} == {2} and len(data["branches"]) == 2
+    assert all(b["error"] is None and len(b["f"]) > 3 for b in data["branches"])
+
+
+def test_disk_refuses_a_non_axisymmetric_branch_point_and_keeps_the_homogeneous_results():
+    run, data, points, named = _disk("--f-stop", "0.85", "--switch-at", "0")
+    assert named == ["m = 1"] and len(data["homogeneous"]["f"]) > 3
+    (record,) = data["branches"]
+    assert record["from_branch_point"] == 0 and "f" not in record
+    assert "--domain half-disk" in record["error"]
+    assert any("no switching at branch point 0" in line for line in run.stderr.splitlines())
