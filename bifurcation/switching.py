@@ -24,7 +24,8 @@ direction v of the kernel:
   subcritical pitchfork), and (p_1 - p_bp)/h^2 estimates the normal form's curvature.
 
 Both signs of v give the two halves of a pitchfork (or the two sides of a transcritical
-branch). At a multiple zero eigenvalue (a disk's first mode, a square) the kernel is not
+branch); v is first made positive at its field's largest value, so that sign +1 names the same
+half whatever the eigen-solver's sign, which changes with the partition. At a multiple zero eigenvalue (a disk's first mode, a square) the kernel is not
 reduced: each computed kernel mode is a direction, after orthonormalisation, and for a double
 zero also their normalised sum and difference. The corrector then lands on the branch nearest
 each direction. For a square's first (cos(pi x/L), cos(pi y/L)) pair these four directions are
@@ -134,9 +135,32 @@ def kernel_directions(system: LinearSystem, point) -> list[State]:
         # on the partition and the SLEPc release). Rotated to extremise the quartic moment sum v^4,
         # they become the pair a symmetry of the kernel singles out (a square's axes or diagonals,
         # whatever the solver returned); with their sum and difference, the other pair.
-        a, b = _canonical_pair(system, *directions)
-        directions = [a, b, a.copy().axpy(1.0, b).scale(math.sqrt(0.5)), a.copy().axpy(-1.0, b).scale(math.sqrt(0.5))]
-    return directions
+        a, b = (_oriented(system, v) for v in _canonical_pair(system, *directions))
+        return [a, b, a.copy().axpy(1.0, b).scale(math.sqrt(0.5)), a.copy().axpy(-1.0, b).scale(math.sqrt(0.5))]
+    return [_oriented(system, v) for v in directions]
+
+
+def _oriented(system: LinearSystem, v: State) -> State:
+    """v, or -v, so that its field is positive at its largest |value| (ties within 1e-6, as at a
+    symmetry's mirror dofs, go to the lexicographically smallest dof coordinates).
+
+    The eigen-solver's sign is arbitrary and changes with the partition: without this the branch
+    called sign +1 on one rank count was sign -1 on another (the two halves of a transcritical
+    branch point are different states; the mirror halves of a pitchfork on an unstructured mesh
+    differ by its asymmetry)."""
+    V = system.problem.u.function_space
+    n = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+    values = v.u.getArray(readonly=True)[:n]
+    comm = system.problem.comm
+    from mpi4py import MPI
+
+    top = comm.allreduce(float(np.abs(values).max()) if n else 0.0, op=MPI.MAX)
+    near = np.flatnonzero(np.abs(values) >= (1.0 - 1e-6) * top)
+    x = V.tabulate_dof_coordinates()[:n]
+    local = min(((tuple(np.round(x[i // V.dofmap.index_map_bs], 8)), float(np.sign(values[i]))) for i in near),
+                default=None)
+    chosen = min(item for item in comm.allgather(local) if item is not None)
+    return v.scale(-1.0) if chosen[1] < 0 else v
 
 
 def _canonical_pair(system, a: State, b: State) -> tuple[State, State]:

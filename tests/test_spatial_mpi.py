@@ -75,3 +75,31 @@ def test_distributed_spectrum_and_branch_point_match_each_rank_alone(comm, dim):
                             rtol=1e-9)
             and [p.stability["n_unstable"] for p in shared.points] == [p.stability["n_unstable"] for p in alone.points])
     assert comm.allreduce(bool(same), op=MPI.LAND)
+
+
+
+HALF_DISK = ("--dim", "2", "--domain", "half-disk", "--length", "16", "--f-start", "0.8", "--switch-stop", "0.93")
+
+
+# the wall cluster (m = 1, a pitchfork whose halves are mirror images) and the axisymmetric m = 0
+# branch point (a centre cluster and a ring at the wall). Before the kernel directions' sign was
+# fixed, the first case followed the halves under opposite signs on 1 and 2 ranks.
+@pytest.mark.parametrize("args, switched", [(("--f-stop", "0.85"), [(0, 1), (0, -1)]),
+                                            (("--f-stop", "0.915", "--switch-at", "2"), [(2, 1), (2, -1)])])
+def test_half_disk_switched_branches_are_the_same_on_1_and_2_ranks(args, switched):
+    serial, parallel = (_branches(ranks, *HALF_DISK, *args) for ranks in (1, 2))
+    assert parallel["domain"]["ranks"] == 2
+    label = lambda b: (b["from_branch_point"], b["sign"], b["leaves"], len(b["folds"]))
+    assert [label(b) for b in serial["branches"]] == [label(b) for b in parallel["branches"]]
+    assert [label(b)[:2] for b in serial["branches"]] == switched
+    for one, two in zip(serial["branches"], parallel["branches"]):
+        assert one["error"] is None and two["error"] is None and len(one["f"]) == len(two["f"]) > 5
+        assert np.abs(np.subtract(one["f"], two["f"])).max() < 1e-10  # measured 6e-14
+        assert np.abs(np.divide(one["p"], two["p"]) - 1).max() < 1e-10  # measured 8e-14
+        assert one["n_unstable"] == two["n_unstable"]
+        for a, b in zip(one["folds"], two["folds"]):
+            assert abs(a["f"] - b["f"]) < 1e-10 and abs(a["p"] / b["p"] - 1) < 1e-10
+    # the comparison tells the halves apart: even the mirror images differ, by the gmsh mesh's
+    # asymmetry, far above that tolerance (so a half followed under the other sign fails it)
+    plus, minus = serial["branches"]
+    assert np.abs(np.divide(plus["p"][:5], minus["p"][:5]) - 1).max() > 1e-8

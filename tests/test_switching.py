@@ -134,3 +134,33 @@ def test_double_kernel_of_a_square_gives_the_stripes_and_the_mixed_branches():
         root, slope = _fit(b.branch, name=name)
         assert b.leaves == 1 and abs(root - point.value) < 1e-5
         assert abs(slope / amplitude_slope(root) - 1) < 0.02
+
+
+def test_kernel_direction_has_one_sign_whatever_the_eigensolvers():
+    # the eigenvector's sign is the solver's (it changes with the partition); the direction's must
+    # not, or sign +1 names different halves on different rank counts
+    from bifurcation.newton import LinearSystem
+    from bifurcation.switching import kernel_directions
+
+    m_c = 0.3
+    eps = math.sqrt(1 - 3 * m_c**2) * LENGTH / math.pi
+    problem = cahn_hilliard(CELLS, eps, m_c - 0.02, LENGTH, DEGREE, False)
+    stability = StabilitySolver(problem)
+    homogeneous = continuation(problem, "m", (m_c - 0.02, m_c + 0.01), ContinuationSettings(step=0.02, max_step=0.02),
+                               stability=stability, keep_event_states=True)
+    stability.destroy()
+    point = homogeneous.branch_points[0]
+    system = LinearSystem(problem, "m")
+    (first,) = kernel_directions(system, point)
+    for mode in point.modes:
+        mode.u.scale(-1.0)
+        mode.s = -mode.s
+    (second,) = kernel_directions(system, point)
+    values = first.u.getArray(readonly=True)
+    assert np.array_equal(values, second.u.getArray(readonly=True))
+    # cos(pi x/L) is largest in magnitude at both ends, a tie broken towards x = 0: positive there
+    x = problem.u.function_space.tabulate_dof_coordinates()[: values.size, 0]
+    assert values[np.argmin(x)] > 0 and values[np.argmax(x)] < 0
+    for state in (first, second):
+        state.destroy()
+    system.destroy()
