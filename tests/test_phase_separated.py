@@ -136,7 +136,7 @@ def test_rectangle_stripe_branch_is_the_1d_branch_of_its_length():
     # cluster at one short wall, whose every state is the interval's. So the 2D branch must be the
     # 1D one to discretisation error. P2 on both: the interval's own error at the same cells along x
     # (against 4 times as many) bounds the 2D one, whose crossed diagonals add a vertex at every
-    # half cell (measured: the 2D error is 0.35-0.45 of the 1D one at 30 cells).
+    # half cell (measured: the 2D error is 0.2-0.45 of the 1D one at 30 cells).
     params = preset("fig3")
     L, cells, fillings = 30.0, 30, (0.8, 0.84, 0.88)
 
@@ -148,22 +148,24 @@ def test_rectangle_stripe_branch_is_the_1d_branch_of_its_length():
         for f in fillings:
             ps.state_at(model, branch, f)
             values.append(ps.coexistence(model)["p"])
-            spreads.append(_y_spread(model) if domain.dim == 2 else 0.0)
+            if domain.dim == 2:
+                assert np.ptp(model.problem.u.x.array) > 10  # the stripe, from gas to the dense core
+                spreads.append(_y_spread(model))
         assert point.kind == "pitchfork" and point.multiplicity == 1 and branch.switched.leaves == -1
         assert abs(k * L / math.pi - 1) < 1e-3, k  # the (1, 0) mode, not (0, 1) at k = pi/(0.6 L)
         branch.destroy()
-        return np.array(values), max(spreads)
+        return np.array(values), max(spreads, default=0.0)
 
     plane, spread = measured(Domain(2, "rectangle", L, None, cells, 2))
     line, _ = measured(Domain(1, "interval", L, None, cells, 2))
     fine, _ = measured(Domain(1, "interval", L, None, 4 * cells, 2))
     assert np.all(np.abs(plane - fine) < np.abs(line - fine)), (plane - fine, line - fine)
     # and the differences are far below what the comparison must resolve: p falls by 2e-4 relative
-    # along the stable stretch, and the fold is 0.08 below the branch point
+    # along the stable stretch
     pressures = fine[2:]
     assert np.all(np.abs(plane / fine - 1) < 2e-5) and np.ptp(pressures) / pressures.max() > 1e-4
-    # y-invariance: a stripe's ln(zeta - 1) spans more than 10 along x; across y it varies only by
-    # the discretisation error (at the gas-side wall, measured 2e-3), which falls as the cells shrink
+    # y-invariance: ln(zeta - 1) spans more than 10 along x; across y it varies only by the
+    # discretisation error (at the gas-side wall, measured 2e-3; 2e-2 at half the cells)
     coarse = _stripe(params, Domain(2, "rectangle", L, None, cells // 2, 2))
     ps.state_at(coarse[0], coarse[3], fillings[0])
     assert spread < 1e-2 and _y_spread(coarse[0]) > 4 * spread
