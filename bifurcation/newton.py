@@ -227,6 +227,7 @@ class BorderedSolver:
         self.prefix = prefix
         self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
         self._M = self._rhs = self._out = None
+        self._failed = False
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
         """M from J's current values, border columns B (k Vecs), border rows C (k Vecs) and D (k x k)."""
@@ -247,10 +248,17 @@ class BorderedSolver:
                 self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
                 if self.ksp.getPC().getFactorSolverType() == "mumps":
                     mumps_defaults(self.prefix)
+            if self._failed:
+                # PETSc 3.18's MUMPS interface skips every numeric factorisation after a failed one
+                # (INFOG(1) < 0 is kept), so that one singular matrix (a branch point's location
+                # landing on a multiple zero eigenvalue) failed every later solve: start afresh
+                self.ksp.reset()
+                self._failed = False
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
             try:
                 self.ksp.setUp()
             except PETSc.Error as error:
+                self._failed = True
                 raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
         self.counts["factor"] += 1
         self.seconds["factor"] += time.perf_counter() - started
@@ -273,6 +281,7 @@ class BorderedSolver:
             (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
             reason = self.ksp.getConvergedReason()
             if reason < 0:
+                self._failed = True
                 raise np.linalg.LinAlgError(f"bordered solve failed (KSP reason {reason})")
             y = self.matrix.split(self._out, x)
         self.counts["solve"] += 1

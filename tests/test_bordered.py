@@ -99,3 +99,20 @@ def test_continuation_starts_on_a_singular_field_block():
     lam, P = branch.values("lambda"), branch.values("P")
     assert branch.stop_reason == "parameter bound" and lam[-1] == 2.0
     assert np.max(np.abs(P - lam * np.exp(0.5))) < 1e-12
+
+
+@pytest.mark.mpi
+def test_a_failed_factorisation_does_not_fail_the_next_ones():
+    # a zero arclength row makes the bordered matrix singular and MUMPS's factorisation fail; the
+    # next matrix, regular again, must be factorised and solved as if that had not happened (it
+    # was not: every later solve failed, and a continuation stopped at the first singular matrix
+    # its branch point location met)
+    system, s = _assembled(250)
+    zero = s.row.copy().scale(0.0)
+    with pytest.raises(np.linalg.LinAlgError):
+        system.solve(zero, s.f, s.g[:-1], s.g[-1])
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    M, rhs = s.dense()
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    zero.destroy()
+    system.destroy()

@@ -346,11 +346,15 @@ def _disk(*args):
 
 
 def test_disk_switches_by_default_at_its_first_axisymmetric_branch_point():
-    _, data, points, named = _disk("--f-stop", "0.915", "--switch-stop", "0.92")
+    _, data, points, named = _disk("--f-stop", "0.915", "--switch-stop", "0.94")
     # m = 1 and m = 2 (double, rotations) turn unstable before m = 0
     assert named == ["m = 1", "m = 2", "m = 0"] and [b["multiplicity"] for b in points] == [2, 2, 1]
     assert {b["from_branch_point"] for b in data["branches"]} == {2} and len(data["branches"]) == 2
-    assert all(b["error"] is None and len(b["f"]) > 3 for b in data["branches"])
+    # both to the bound: the ring's half passes f = 0.931, where a double pair of eigenvalues crosses
+    # zero and the bordered matrix at one of the location's points is singular (its failed
+    # factorisation once failed every later one, and the branch stopped there)
+    assert all(b["error"] is None and b["stop_reason"] == "parameter bound" and b["f"][-1] == 0.94
+               for b in data["branches"])
 
 
 def test_disk_refuses_a_non_axisymmetric_branch_point_and_keeps_the_homogeneous_results():
