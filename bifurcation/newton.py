@@ -249,9 +249,10 @@ class BorderedSolver:
                 if self.ksp.getPC().getFactorSolverType() == "mumps":
                     mumps_defaults(self.prefix)
             if self._failed:
-                # PETSc 3.18's MUMPS interface skips every numeric factorisation after a failed one
-                # (INFOG(1) < 0 is kept), so that one singular matrix (a branch point's location
-                # landing on a multiple zero eigenvalue) failed every later solve: start afresh
+                # PETSc's MUMPS interface skips every numeric factorisation after a failed one (its
+                # MatFactorNumeric returns at once while INFOG(1) < 0), so that one singular matrix
+                # (a branch point's location landing on a multiple zero eigenvalue) failed every
+                # later solve: start afresh
                 self.ksp.reset()
                 self._failed = False
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
