@@ -75,7 +75,7 @@ class PhaseSeparatedBranch:
 
     def as_record(self) -> dict:
         s = self.switched
-        return {"mode": s.mode, "sign": s.sign, "amplitude": s.amplitude, "departure": s.departure,
+        return {"direction": s.mode, "sign": s.sign, "amplitude": s.amplitude, "departure": s.departure,
                 "curvature": s.curvature, "leaves": {1: "forwards", -1: "backwards"}.get(s.leaves),
                 "attempts": [vars(a) for a in s.attempts], "stop_reason": self.branch.stop_reason,
                 "points": self.rows, "folds": self.folds, "stability_changes": self.stability_changes,

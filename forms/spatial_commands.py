@@ -282,7 +282,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
             record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
             record["from_branch_point"] = at
             if not rows:
-                record = {"error": record["error"], "from_branch_point": at, "mode": record["mode"], "sign": record["sign"]}
+                record = {"error": record["error"], "from_branch_point": at, "direction": record["direction"],
+                          "sign": record["sign"]}
                 records.append(record)
                 phase.destroy()
                 continue
@@ -368,7 +369,8 @@ def _summary(data: dict, domain) -> str:
             lines.append(f"  branch point {b['from_branch_point']}: {b['error']}")
     for i, b in enumerate(_followed(data)):
         stopped = f"stopped: {b['error']}" if b.get("error") else b["stop_reason"]
-        lines.append(f"  switched branch {i} (from branch point {b['from_branch_point']}, mode {b['mode']}, sign {b['sign']:+d}, "
+        lines.append(f"  switched branch {i} (from branch point {b['from_branch_point']}, direction {b['direction']}, "
+                     f"sign {b['sign']:+d}, "
                      f"leaves {b['leaves']}): {len(b['f'])} points, f from {min(b['f']):.6g} to {max(b['f']):.6g} ({stopped}), "
                      f"smallest zeta - 1 = {min(b['eps_min']):.3g}")
     if data.get("binodal") and data["branches"]:
