@@ -316,6 +316,8 @@ class ConfirmedStability(StabilitySolver):
             try:
                 confirmed = fresh.compute(keep_modes)
             finally:
+                for key, value in fresh.seconds.items():  # the confirmation is eigen-solve time too
+                    self.seconds[key] = self.seconds.get(key, 0.0) + value
                 fresh.destroy()
             self.counts["confirmations"] += 1
             if confirmed.n_unstable != result.n_unstable:

@@ -184,13 +184,11 @@ def _run(args: argparse.Namespace) -> Report:
     switched_seconds = time.perf_counter() - switched_started
     for bp in branch.branch_points:
         bp.destroy()
-    seconds = branch.seconds
     total = time.perf_counter() - started
-    timing = {"setup_s": setup, "assembly_s": seconds.get("assemble", 0.0) + seconds.get("eigen_assemble", 0.0),
-              "factorisation_s": seconds.get("factor", 0.0), "solves_s": seconds.get("solve", 0.0),
-              "eigen_s": seconds.get("eigen_eigen", 0.0), "continuation_s": seconds.get("total", 0.0)}
-    timing["python_s"] = timing["continuation_s"] - sum(timing[k] for k in ("assembly_s", "factorisation_s", "solves_s", "eigen_s"))
+    timing = {"setup_s": setup, **_split(branch.seconds)}
     timing["switched_branches_s"] = switched_seconds
+    followed = [b["timing"] for b in _followed({"branches": switched})]
+    timing["switched"] = {key: sum(t[key] for t in followed) for key in followed[0]} if followed else None
     timing["total_s"] = total
     data = {"homogeneous": homogeneous, "bifurcations": bifurcations, "branches": switched,
             "binodal": _binodal(params),
@@ -209,6 +207,15 @@ def _run(args: argparse.Namespace) -> Report:
     if profiles:
         figures["profiles.png"] = lambda path: _plot_profiles(data, profiles, path)
     return Report(summary, data, figures)
+
+
+def _split(seconds: dict) -> dict:
+    """A continuation's wall time by what it was spent on (the rest is Python: the loop, tests, output)."""
+    split = {"assembly_s": seconds.get("assemble", 0.0) + seconds.get("eigen_assemble", 0.0),
+             "factorisation_s": seconds.get("factor", 0.0), "solves_s": seconds.get("solve", 0.0),
+             "eigen_s": seconds.get("eigen_eigen", 0.0), "continuation_s": seconds.get("total", 0.0)}
+    split["python_s"] = split["continuation_s"] - sum(split[k] for k in ("assembly_s", "factorisation_s", "solves_s", "eigen_s"))
+    return split
 
 
 def _binodal(params) -> dict | None:
@@ -281,6 +288,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
             rows = record.pop("points")
             record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
             record["from_branch_point"] = at
+            record["timing"] = _split(phase.branch.seconds)
+            record["newton_iterations"] = sum(point.newton_iterations for point in phase.branch.points)
             if not rows:
                 record = {"error": record["error"], "from_branch_point": at, "direction": record["direction"],
                           "sign": record["sign"]}
