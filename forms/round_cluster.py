@@ -32,7 +32,7 @@ from petsc4py import PETSc
 from bifurcation.continuation import ContinuationSettings, continuation
 from bifurcation.errors import ConvergenceError
 from bifurcation.events import Fold
-from bifurcation.newton import State
+from bifurcation.newton import State, global_scalar
 from bifurcation.switching import ConfirmedStability
 from forms import phase_separated as ps
 from forms.parameters import ModelParameters
@@ -128,14 +128,12 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
     with its gas, the critical nucleus) and goes on smaller and unstable; growing, it fills the disk."""
     import time
 
-    from bifurcation import _compat
-
     started = time.perf_counter()
     domain = Domain(2, "quarter-disk", diameter, None, cells, degree)
     model = spatial_model(params, domain, 0.8, gamma)
     guess = cluster_guess(model, radius, front or flat_front(params, gamma))
     _load(model, guess)
-    f_guess = _compat.assemble_scalar(model.problem.functional_forms("filling")[0])
+    f_guess = global_scalar(model.problem, model.problem.functional_forms("filling")[0])
     if not min(bounds) < f_guess < max(bounds):
         raise ConvergenceError(f"a cluster of radius {radius:g} on a disk of diameter {diameter:g} has f = {f_guess:.6g}, "
                                f"outside {bounds}")

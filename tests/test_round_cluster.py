@@ -65,3 +65,15 @@ def test_pressure_exceeds_the_area_rule_like_one_over_the_radius_and_extrapolate
     fit = curvature_fit(R, excess + P_star, P_star)
     assert abs(fit["P_inf_minus_P_star"]) < 0.1 * excess.min()
     assert fit["coefficients"][0] > 0
+
+
+@pytest.mark.mpi
+def test_a_centred_cluster_is_entered_and_continued_on_every_rank_count():
+    # the guess is built from each rank's own dofs and the centre found across ranks: the same
+    # packed centred cluster, above P*, whatever the partition
+    params = preset("fig3")
+    result = centred_cluster(params, 80.0, 160, 1, GAMMA, radius=20.0, max_steps=3)
+    P_star = float(binodal(params, GAMMA).P[0])
+    assert len(result.rows) >= 6
+    for row in result.rows:
+        assert row["eps_centre"] <= (1 + 1e-9) * row["eps_min"] < 1e-6 and row["p"] > P_star
