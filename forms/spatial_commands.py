@@ -274,7 +274,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
         log.info("switching at branch point %d, the %s at f = %.10f (mode %s), onto the phase-separated branches "
                  "(f from %g to %g)", at, point.kind, point.value, entry["mode"], low, high)
         try:
-            followed = follow(model, point, (low, high), keep_states=True)
+            stream = None if out is None else str(out / f"switched_{at}_{{mode}}_{{sign}}.jsonl")
+            followed = follow(model, point, (low, high), keep_states=True, stream=stream)
         except ConvergenceError as error:
             # the homogeneous branch and its branch points stand; the failure is reported, not hidden
             log.warning("switching failed: %s", error)
@@ -530,4 +531,6 @@ COMMANDS = [Command("branches", "spatial problem on a mesh: homogeneous branch, 
                     _arguments, _run,
                     files=("branches.png", "eigenvalues.png", "modes.png", "profiles.png", f"{STREAM} (streamed point by point)",
                            "homogeneous.xdmf/.h5 (zeta and the critical modes, for ParaView)",
-                           "branch_<i>.xdmf/.h5 (zeta along each switched branch)", "checkpoint/"))]
+                           "branch_<i>.xdmf/.h5 (zeta along each switched branch)",
+                           "switched_<branch point>_<direction>_<plus|minus>.jsonl (each switched branch, streamed)",
+                           "checkpoint/"))]
