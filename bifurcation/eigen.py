@@ -126,6 +126,22 @@ class Stability:
         self.modes = []
 
 
+KLU_LIMIT = 2000  # serial 1D field sizes up to this factorise shift-and-invert with KLU
+
+
+def _shift_invert_solver(problem, J) -> str:
+    """The direct solver of shift-and-invert. On small serial 1D problems KLU: a solve of SLEPc's
+    costs MUMPS a fixed overhead that dominates there (a 400-cell eigen-solve, nev = 12: 7.9 ms
+    with MUMPS, 2.1 ms with KLU; a whole 1D run with its switched branches 11.0 s against 6.0 s).
+    Beyond a few thousand dofs KLU's partial pivoting across the border's dense row fills the
+    factor on cluster states (4000 cells: 0.12 s against MUMPS's 0.09 s; 20000: 4.8 s against 0.43 s)."""
+    mesh = problem.u.function_space.mesh
+    serial_line = problem.comm.size == 1 and mesh.topology.dim == 1 and J.getSize()[0] <= KLU_LIMIT
+    if serial_line and PETSc.Sys.hasExternalPackage("suitesparse"):
+        return "klu"
+    return "mumps" if PETSc.Sys.hasExternalPackage("mumps") else "petsc"
+
+
 class StabilitySolver:
     """The EPS, matrices and vectors of one branch's eigen-analysis, made once and reused."""
 
@@ -144,12 +160,6 @@ class StabilitySolver:
         self.rows = [self.b.duplicate() for _ in range(self.m)]
         self.A = BorderedMatrix(self.J, self.m)
         self.B = BorderedMatrix(self.M, self.m)
-        # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
-        # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
-        # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
-        # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
-        default_option(f"{settings.prefix}st_mat_mumps_icntl_14", 100)
-        default_option(f"{settings.prefix}st_mat_mumps_icntl_7", 6)
         self.eps = SLEPc.EPS().create(problem.comm)
         self.eps.setOptionsPrefix(settings.prefix)
         self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
@@ -163,8 +173,22 @@ class StabilitySolver:
         ksp.setType("preonly")
         pc = ksp.getPC()
         pc.setType("lu")
-        if PETSc.Sys.hasExternalPackage("mumps"):
-            pc.setFactorSolverType("mumps")
+        solver = _shift_invert_solver(problem, self.J)
+        pc.setFactorSolverType(solver)
+        if solver == "mumps":  # set only where read: PETSc reports options set and never read
+            # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
+            # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
+            # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
+            # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
+            default_option(f"{settings.prefix}st_mat_mumps_icntl_14", 100)
+            default_option(f"{settings.prefix}st_mat_mumps_icntl_7", 6)
+            # Without refinement the solves of shift-and-invert on wide clusters are inexact enough
+            # that the eigen-solves returned spurious eigenvalues of order one at isolated points: on
+            # the 1D switched branches of L = 200 (800 cells, MUMPS forced), 20 false changes of the
+            # unstable count on one half; with two steps of iterative refinement none, as with KLU
+            # (a pivot threshold of 0.5 removed them at L = 100 but not at L = 200; no scaling made
+            # it worse), and the branch took 28 s instead of 39 s (fewer confirmations)
+            default_option(f"{settings.prefix}st_mat_mumps_icntl_10", 2)
         self.K = BorderedMatrix(self.J, self.m)
         self._inertia_ksp = None
         self.nev = settings.nev

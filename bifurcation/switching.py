@@ -42,12 +42,12 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from bifurcation.continuation import Branch, ContinuationSettings, continuation
-from bifurcation.eigen import StabilitySolver
+from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.newton import LinearSystem, State, correct
 
@@ -291,38 +291,61 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
 
 
 class ConfirmedStability(StabilitySolver):
-    """A `StabilitySolver` whose changes of the unstable count are confirmed by a fresh solver.
+    """A `StabilitySolver` whose changes of the unstable count are confirmed by fresh solvers.
 
-    Each eigen-solve starts from the previous one's eigenvectors. On strongly non-normal
-    problems (the granular model's scaled rows across a wide cluster) the computed eigenvalues
-    then depend on that start beyond the solver's tolerance, and an isolated spurious positive
-    eigenvalue of order one appears at single points (seen, with 12 wanted, at about one point
-    in twenty on a 1D wall-cluster branch; a fresh solver at the same state did not return it):
-    each is a false pair of branch points. So whenever the count differs from the previous
-    solve's, the state is solved again by a new StabilitySolver (SLEPc's default start) and that
-    result is kept; disagreements are counted and logged.
+    Two ways a window count (the eigenvalues nearest zero) changes without an eigenvalue
+    crossing zero, each seen on 1D wall-cluster branches:
+
+    * the warm start: each eigen-solve starts from the previous one's eigenvectors, and on
+      strongly non-normal problems (the scaled rows across a wide cluster) the computed
+      eigenvalues then depend on that start beyond the solver's tolerance; a fresh solver (SLEPc's
+      default start) does not return the spurious eigenvalue;
+    * the window: an unstable eigenvalue that grows farther from zero than the nev nearest to it
+      leaves the window (L = 200: the subcritical branch's one unstable eigenvalue reaches 1.2
+      while the 12 nearest zero reach 0.7), a false pair of branch points.
+
+    So whenever the count differs from the previous solve's, the state is solved again by a new
+    StabilitySolver, and again with nev doubled until two successive windows give the same count;
+    the narrower of those two is kept, and its nev used from then on. Disagreements are counted
+    and logged.
     """
 
     def __init__(self, problem, settings=None):
-        self._settings_given = () if settings is None else (settings,)
-        super().__init__(problem, *self._settings_given)
+        self._base = settings or StabilitySettings()
+        super().__init__(problem, self._base)
         self._last_count = None
-        self.counts.update({"confirmations": 0, "rejected": 0})
+        self.counts.update({"confirmations": 0, "rejected": 0, "widened": 0})
+
+    def _fresh(self, nev: int, keep_modes: bool):
+        fresh = StabilitySolver(self.problem, replace(self._base, nev=nev))
+        try:
+            return fresh.compute(keep_modes)
+        finally:
+            for key, value in fresh.seconds.items():  # the confirmation is eigen-solve time too
+                self.seconds[key] = self.seconds.get(key, 0.0) + value
+            fresh.destroy()
 
     def compute(self, keep_modes: bool = False):
         result = super().compute(keep_modes)
         if self._last_count is not None and result.n_unstable != self._last_count:
-            fresh = StabilitySolver(self.problem, *self._settings_given)
-            try:
-                confirmed = fresh.compute(keep_modes)
-            finally:
-                for key, value in fresh.seconds.items():  # the confirmation is eigen-solve time too
-                    self.seconds[key] = self.seconds.get(key, 0.0) + value
-                fresh.destroy()
             self.counts["confirmations"] += 1
+            nev = self.nev
+            confirmed = self._fresh(nev, keep_modes)
+            while confirmed.count == "window" and nev < self._base.max_nev:
+                wider = self._fresh(min(2 * nev, self._base.max_nev), keep_modes)
+                if wider.n_unstable == confirmed.n_unstable:  # the window at nev holds every unstable one
+                    wider.destroy()
+                    break
+                nev = min(2 * nev, self._base.max_nev)
+                confirmed.destroy()
+                confirmed = wider
+            if nev > self.nev:
+                self.counts["widened"] += 1
+                log.info("unstable count confirmed with nev = %d (was %d): kept from here on", nev, self.nev)
+                self.nev = nev
             if confirmed.n_unstable != result.n_unstable:
                 self.counts["rejected"] += 1
-                log.info("unstable count %d (largest Re lambda %.4g) not confirmed by a fresh eigen-solve: %d (%.4g)",
+                log.info("unstable count %d (largest Re lambda %.4g) not confirmed by fresh eigen-solves: %d (%.4g)",
                          result.n_unstable, result.eigenvalues[0].real, confirmed.n_unstable,
                          confirmed.eigenvalues[0].real)
                 result.destroy()

@@ -11,13 +11,14 @@ branch the gas is the dilute end of the profile, and for domains much wider than
 the gas-side binodal of the area rule, while p tends to P* (`forms.area_rule.binodal`).
 
 Stability window. The unstable eigenvalue of the subcritical part of the branch (between the
-branch point and the fold) grows to about 0.8 at Gamma = 0.9 (thermal mass), farther from zero
-than the 6 eigenvalues nearest zero (|lambda| <= 0.7 measured); a window of 6 then loses it and
-counts 0 there (a false pair of branch points), so the eigen-analysis here asks for 12. Across
-wide clusters the eigen-solves also return, at isolated points, a spurious positive eigenvalue
-of order one; `ConfirmedStability` (a fresh solve whenever the count changes) removes most of
-them, and `stability_changes` flags the rest (`isolated_point`: a count that differs from both
-neighbours at a single point).
+branch point and the fold) grows to about 0.8 at Gamma = 0.9 and L = 100 (thermal mass), farther
+from zero than the 6 eigenvalues nearest zero (|lambda| <= 0.7 measured); a window of 6 then
+loses it and counts 0 there (a false pair of branch points), so the eigen-analysis here asks for
+12, and `ConfirmedStability` widens the window wherever a count changes and a wider one
+disagrees (L = 200: the eigenvalue reaches 1.2, 12 nearest zero reach 0.7). Spurious eigenvalues
+of order one at isolated points came from inexact shift-and-invert solves across wide clusters
+(now refined, `bifurcation.eigen`); `stability_changes` still flags a count that differs from
+both neighbours at a single point (`isolated_point`).
 
 States on the branch. `follow(..., keep_states=True)` keeps the state at every accepted point
 (1D fields are small), so that `state_at` can return the corrected state at a given f on the

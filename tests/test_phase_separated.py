@@ -42,15 +42,14 @@ def test_both_switched_branches_are_inhomogeneous_subcritical_and_stable_after_t
         (fold,) = b.folds
         assert f.min() == pytest.approx(fold["f"], abs=1e-3) and fold["f"] < star.f_gas[0] + 0.05
         # one unstable mode from the branch point to the fold, where the branch gains stability, and
-        # none after it but at a few points where the eigen-solve returns a spurious positive
-        # eigenvalue of order one (see ConfirmedStability): those are not asserted on
+        # none after it: the fold is the only change of the count (spurious eigenvalues of inexact
+        # shift-and-invert solves, or an unstable one leaving the window, would add false pairs)
         counts = np.array([row["n_unstable"] for row in b.rows])
         index = int(np.argmin(f))
-        first = b.stability_changes[0]
-        assert first["kind"] == "fold" and (first["n_unstable_before"], first["n_unstable_after"]) == (1, 0)
-        assert not any(c["kind"] == "fold" for c in b.stability_changes[1:])
+        (change,) = b.stability_changes
+        assert change["kind"] == "fold" and (change["n_unstable_before"], change["n_unstable_after"]) == (1, 0)
         assert np.all(counts[:index - 1] == 1)
-        assert np.mean(counts[index + 1:] == 0) > 0.95
+        assert np.all(counts[index + 1:] == 0)
         # on the stable stretch the pressure is the coexistence pressure of the area rule
         stable = (np.arange(len(f)) > index) & (f > 0.75) & (f < 0.9)
         p = np.array([row["p"] for row in b.rows])[stable]
