@@ -55,9 +55,10 @@ def critical_point(params: ModelParameters) -> CriticalPoint:
     # of Eq. (4) is regular (for delta < 1/2, c theta sqrt(T)/lambda diverges at zeta = 1).
     lo = max(params.gamma1 + END_OFFSET, np.sqrt(params.delta0 / 1.5))
     hi = max(lo + END_OFFSET, np.sqrt(params.delta0 / 0.75))
-    slope_lo, slope_hi = (float(close_packing_log_slope(params, g)) for g in (lo, hi))
+    slope = lambda g: float(close_packing_log_slope(params, g)[0])  # a 1-array: float() of it is deprecated
+    slope_lo, slope_hi = slope(lo), slope(hi)
     if slope_lo > 0 > slope_hi:
-        gamma = brentq(lambda g: float(close_packing_log_slope(params, g)), lo, hi, xtol=1e-15, rtol=1e-15)
+        gamma = brentq(slope, lo, hi, xtol=1e-15, rtol=1e-15)
         p = float(homogeneous_state(params, gamma=gamma, eps=1e-200).p)
     else:
         gamma = p = float("nan")
