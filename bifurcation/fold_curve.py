@@ -33,7 +33,7 @@ from bifurcation import _compat
 from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, drive
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
-from bifurcation.newton import BorderedSolver, LinearSystem, State, same_state
+from bifurcation.newton import BorderedSolver, LinearSystem, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
 __all__ = ["FoldSystem", "Cusp", "fold_curve"]
@@ -100,9 +100,7 @@ class FoldSystem:
         return State(p.x.copy(), np.append(p.get_scalars(), p.get_parameter(self.free)), p.get_parameter(self.parameter))
 
     def load(self, state: State) -> None:
-        state.u.copy(self.problem.x)
-        self.problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        self.problem.set_scalars(state.s[: self.m0])
+        load_field(self.problem, state.u, state.s[: self.m0])
         self.problem.set_parameter(self.free, state.s[self.m0])
         self.problem.set_parameter(self.parameter, state.p)
 

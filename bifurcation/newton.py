@@ -43,7 +43,7 @@ from bifurcation.bordered import BorderedMatrix
 from bifurcation.problem import BifurcationProblem
 
 __all__ = ["State", "BorderedSystem", "BorderedSolver", "LinearSystem", "NewtonResult", "correct", "linear_solver",
-           "default_solver", "same_state"]
+           "default_solver", "same_state", "load_field"]
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
@@ -96,6 +96,13 @@ def mumps_defaults(prefix: str) -> None:
     # stalled at a noise floor of ~1e-6 on wide elastic clusters (R = 0, L = 200) and faked a fold
     # there; two steps of iterative refinement (ICNTL(10) = 2) cured it too but cost 10% more
     default_option(f"{prefix}mat_mumps_cntl_1", 0.5)
+
+
+def load_field(problem: BifurcationProblem, u: PETSc.Vec, scalars) -> None:
+    """Set the problem's field (owned dofs from u, ghosts updated) and scalar unknowns."""
+    u.copy(problem.x)
+    problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    problem.set_scalars(scalars)
 
 
 def default_option(name: str, value) -> None:
@@ -364,9 +371,7 @@ class LinearSystem:
         return State(self.problem.x.copy(), self.problem.get_scalars(), self.problem.get_parameter(self.parameter))
 
     def load(self, state: State) -> None:
-        state.u.copy(self.problem.x)
-        self.problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        self.problem.set_scalars(state.s)
+        load_field(self.problem, state.u, state.s)
         self.problem.set_parameter(self.parameter, state.p)
 
     def zero_state(self) -> State:

@@ -25,9 +25,10 @@ direction v of the kernel:
 
 Both signs of v give the two halves of a pitchfork (or the two sides of a transcritical
 branch); v is first made positive at its field's largest value, so that sign +1 names the same
-half whatever the eigen-solver's sign, which changes with the partition. At a multiple zero eigenvalue (a disk's first mode, a square) the kernel is not
-reduced: each computed kernel mode is a direction, after orthonormalisation, and for a double
-zero also their normalised sum and difference. The corrector then lands on the branch nearest
+half whatever the eigen-solver's sign, which changes with the partition. At a multiple zero
+eigenvalue (a disk's first mode, a square) the kernel is not reduced: each computed kernel mode
+is a direction, after orthonormalisation, and for a double zero also their normalised sum and
+difference. The corrector then lands on the branch nearest
 each direction. For a square's first (cos(pi x/L), cos(pi y/L)) pair these four directions are
 its axes and its diagonals, whichever orthonormal pair the eigensolver returned (and so both
 the stripes and the mixed branches are found when the pair is one of the two); for O(2) (a
@@ -248,34 +249,32 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     # the distance from the branch point), as is a point beyond the bounds; one that
                     # lands near the old branch is too close
                     h = h * switch_settings.grow if attempt.outcome.startswith("too close") else h / switch_settings.grow
+                error = None
                 if start is None:
-                    message = (f"could not switch at {parameter} = {point.value:.12g} along mode {index}, sign {sign:+d}: "
-                               + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
+                    error = (f"could not switch at {parameter} = {point.value:.12g} along mode {index}, sign {sign:+d}: "
+                             + "; ".join(f"h = {a.amplitude:.3g}: {a.outcome}" for a in attempts))
                     if not record_failures:
-                        raise ConvergenceError(message)
-                    log.warning("%s", message)
-                    switched.append(SwitchedBranch(index, sign, h, math.nan, math.nan, 0, attempts,
-                                                   Branch(parameter, stop_reason="not entered"), None, message))
+                        raise ConvergenceError(error)
+                    log.warning("%s", error)
+                    branch = Branch(parameter, stop_reason="not entered")
+                else:
+                    h = attempts[-1].amplitude
+                    name = None if stream is None else str(stream).format(mode=index, sign="plus" if sign > 0 else "minus")
+                    try:
+                        branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
+                                              stability=stability, start=start, start_tangent=v, on_point=on_point)
+                    except ConvergenceError as failure:
+                        if not record_failures:
+                            raise
+                        branch = getattr(failure, "branch", None) or Branch(parameter)
+                        error = str(failure)
+                        log.warning("switched branch (mode %d, sign %+d) stopped after %d points: %s", index, sign,
+                                    len(branch.points), error)
+                if not branch.points:  # a failure recorded before the first point
+                    departure = math.nan if start is None else attempts[-1].departure
+                    switched.append(SwitchedBranch(index, sign, h, departure, math.nan, 0, attempts, branch, start, error))
                     v.destroy()
                     continue
-                h = attempts[-1].amplitude
-                name = None if stream is None else str(stream).format(mode=index, sign="plus" if sign > 0 else "minus")
-                error = None
-                try:
-                    branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
-                                          stability=stability, start=start, start_tangent=v, on_point=on_point)
-                except ConvergenceError as failure:
-                    if not record_failures:
-                        raise
-                    branch = getattr(failure, "branch", None) or Branch(parameter)
-                    error = str(failure)
-                    log.warning("switched branch (mode %d, sign %+d) stopped after %d points: %s", index, sign,
-                                len(branch.points), error)
-                    if not branch.points:
-                        switched.append(SwitchedBranch(index, sign, h, attempts[-1].departure, math.nan, 0, attempts,
-                                                       branch, start, error))
-                        v.destroy()
-                        continue
                 first = branch.points[0]
                 curvature = (first.parameters[parameter] - point.value) / h**2
                 leaves = 1 if first.tangent_parameter > 0 else -1

@@ -27,10 +27,9 @@ interpolated on the dof coordinates) as the start of a Newton solve at fixed f t
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,13 +39,13 @@ from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.events import Fold
 from bifurcation.newton import LinearSystem, State, correct
 from bifurcation.switching import ConfirmedStability, SwitchedBranch, SwitchSettings, switch
-from forms import closures as cl
 from forms.area_rule import binodal
 from forms.homogeneous import spinodal
-from forms.spatial import Domain, SpatialModel, finite_size_spinodal, spatial_model
+from forms.spatial import Domain, SpatialModel, finite_size_spinodal, marginal_k2, spatial_model
 
 __all__ = ["STABILITY", "CONTINUATION", "SWITCH", "PhaseSeparatedBranch", "first_branch_point", "follow", "rows",
-           "state_at", "transfer", "solve_at", "plateau", "coexistence", "cluster_state", "gas_decay_length"]
+           "state_at", "transfer", "solve_at", "plateau", "coexistence", "cluster_state", "gas_decay_length",
+           "gathered_profile"]
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +134,7 @@ def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97)
             solver = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
             kept: list[State] = []
             on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
-            one = SwitchSettings(**{**vars(switch_settings), "signs": (sign,)})
+            one = replace(switch_settings, signs=(sign,))
             try:
                 (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
                                    stream=stream, on_point=on_point, directions=(index,), record_failures=True)
@@ -211,7 +210,7 @@ def solve_at(model: SpatialModel, guess: State, f: float, newton: dict | None = 
         system.destroy()
 
 
-def _gathered_profile(model: SpatialModel, u) -> tuple[np.ndarray, np.ndarray]:
+def gathered_profile(model: SpatialModel, u) -> tuple[np.ndarray, np.ndarray]:
     """(x, u) at every dof of the (1D) mesh, sorted by x, on every rank."""
     V = model.problem.u.function_space
     n = V.dofmap.index_map.size_local
@@ -230,7 +229,7 @@ def transfer(source: SpatialModel, state: State, target: SpatialModel) -> State:
     and parameter copied."""
     if source.domain.dim != 1 or target.domain.dim != 1 or source.domain.length != target.domain.length:
         raise InputError("transfer is for states on the same 1D interval")
-    xs, us = _gathered_profile(source, state.u)
+    xs, us = gathered_profile(source, state.u)
     V = target.problem.u.function_space
     n = V.dofmap.index_map.size_local
     x = V.tabulate_dof_coordinates()[:n, 0]
@@ -284,10 +283,10 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
     if (point.count_before, point.count_after) != (0, 1):
         raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is not the first mode's: the unstable "
                                f"count goes from {point.count_before} to {point.count_after}")
-    settings = dataclasses.replace(CONTINUATION, max_steps=max(CONTINUATION.max_steps, round(2 * length)))
+    settings = replace(CONTINUATION, max_steps=max(CONTINUATION.max_steps, round(2 * length)))
     # the corrector's basin at the branch point shrinks like L^-2 (see SWITCH): at L = 800,
     # Gamma = 0.8 it is entered only below h = 4e-4, the smallest amplitude of SWITCH's retries
-    switch_settings = dataclasses.replace(SWITCH, signs=(1,), retries=SWITCH.retries + 2)
+    switch_settings = replace(SWITCH, signs=(1,), retries=SWITCH.retries + 2)
     upper = max(f, point.value) + 0.01 if upper is None else upper
     (branch,) = follow(model, point, (0.5 * start, upper), settings, switch_settings=switch_settings, stability=False,
                        keep_states=True)
@@ -307,10 +306,8 @@ def gas_decay_length(params, gamma: float) -> float:
     Why: on a finite interval the gas stretch between the front and the wall is about
     D = L (1 - f)/(1 - f_gas*) long, and the plateau at the wall misses f_gas* by ~exp(-D/ell):
     the finite-size error of f_gas falls exponentially in L at the rate (1 - f)/((1 - f_gas*) ell).
+    The gas is the homogeneous state at f_gas* (its pressure is P*), where the dispersion relation's
+    marginal k^2 = -Phi_zeta/F is -1/ell^2.
     """
-    star = binodal(params, gamma)
-    eps, P = float(star.eps_gas[0]), float(star.P[0])
-    k = cl.Coefficients.from_parameters(params, gamma)
-    step = cl.COMPLEX_STEP * eps
-    phi_zeta = cl.source(eps + 1j * step, P, k).imag / step
-    return math.sqrt(cl.flux_coefficient(eps, P, k) / phi_zeta)
+    f_gas = float(binodal(params, gamma).f_gas[0])
+    return 1.0 / math.sqrt(-float(marginal_k2(params, np.array([f_gas]), gamma)[0]))

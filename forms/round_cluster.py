@@ -23,22 +23,24 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from petsc4py import PETSc
 
-from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.continuation import continuation
 from bifurcation.errors import ConvergenceError
 from bifurcation.events import Fold
-from bifurcation.newton import State, global_scalar
+from bifurcation.newton import State, global_scalar, load_field
 from bifurcation.switching import ConfirmedStability
 from forms import phase_separated as ps
 from forms.parameters import ModelParameters
 from forms.spatial import Domain, spatial_model
 
-__all__ = ["RoundCluster", "FlatFront", "flat_front", "cluster_guess", "centred_cluster", "equimolar_radius", "curvature_fit"]
+__all__ = ["RoundCluster", "FlatFront", "flat_front", "cluster_guess", "centred_cluster", "equimolar_radius", "formed",
+           "fit_window", "curvature_fit"]
 
 log = logging.getLogger(__name__)
 
@@ -63,24 +65,19 @@ def equimolar_radius(radius: float, f, f_gas):
     return radius * np.sqrt(np.clip((f - f_gas) / (1.0 - f_gas), 0.0, None))
 
 
-def _centre_value(model, u) -> float:
-    """u at the dof nearest the disk's centre (global)."""
+def _centre_reader(model):
+    """A function u -> u at the dof nearest the disk's centre (global): that dof found once."""
     V = model.problem.u.function_space
     n = V.dofmap.index_map.size_local
-    x = V.tabulate_dof_coordinates()[:n, :2]
-    values = u.getArray(readonly=True)[:n]
-    distance = np.hypot(x[:, 0], x[:, 1]) if n else np.array([np.inf])
+    distance = np.hypot(*V.tabulate_dof_coordinates()[:n, :2].T) if n else np.array([np.inf])
     i = int(np.argmin(distance))
-    mine = (float(distance[i]), float(values[i]) if n else math.nan)
-    return min(model.mesh.comm.allgather(mine))[1]
+    comm = model.mesh.comm
+    owner = int(np.argmin(comm.allgather(float(distance[i]))))
 
+    def read(u) -> float:
+        return comm.bcast(float(u.getArray(readonly=True)[i]) if comm.rank == owner else None, root=owner)
 
-def _load(model, state: State) -> None:
-    problem = model.problem
-    state.u.copy(problem.x)
-    problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-    problem.set_scalars(state.s)
-    problem.set_parameter("f", state.p)
+    return read
 
 
 @dataclass
@@ -97,7 +94,7 @@ def flat_front(params: ModelParameters, gamma: float, length: float = 100.0, f: 
     """The stable 1D one-cluster state at filling f on an interval (P1, 4 cells per diameter,
     `forms.phase_separated.cluster_state`), its cluster at x = 0."""
     model, branch, state = ps.cluster_state(params, length, f, gamma)
-    x, u = ps._gathered_profile(model, state.u)
+    x, u = ps.gathered_profile(model, state.u)
     c = ps.coexistence(model)
     branch.destroy()
     if u[0] > u[-1]:  # the cluster (small u) at x = L: mirror it to x = 0
@@ -123,24 +120,24 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
                     stability: bool = False, front: FlatFront | None = None) -> RoundCluster:
     """The branch of centred round clusters on the quarter-disk of this diameter, through the state
     with a cluster of about `radius`: that state by Newton at fixed f from `cluster_guess` (the 1D
-    front bent round; the f of the guess), then continued in f both ways (folds located) within `bounds`, each way at most
-    max_steps points. Shrinking, the cluster passes a fold (the smallest cluster that can coexist
-    with its gas, the critical nucleus) and goes on smaller and unstable; growing, it fills the disk."""
-    import time
-
+    front bent round, `front`, computed here if not given; the f of the guess), then continued in
+    f both ways (folds located) within `bounds`, each way at most max_steps points. Shrinking, the
+    cluster passes a fold (the smallest cluster that can coexist with its gas, the critical
+    nucleus) and goes on smaller and unstable; growing, it fills the disk."""
     started = time.perf_counter()
     domain = Domain(2, "quarter-disk", diameter, None, cells, degree)
     model = spatial_model(params, domain, 0.8, gamma)
     guess = cluster_guess(model, radius, front or flat_front(params, gamma))
-    _load(model, guess)
+    load_field(model.problem, guess.u, guess.s)
     f_guess = global_scalar(model.problem, model.problem.functional_forms("filling")[0])
     if not min(bounds) < f_guess < max(bounds):
         raise ConvergenceError(f"a cluster of radius {radius:g} on a disk of diameter {diameter:g} has f = {f_guess:.6g}, "
                                f"outside {bounds}")
     state = ps.solve_at(model, State(guess.u, guess.s, f_guess), f_guess,
                         {"max_iterations": 60, "step_tolerance": 1e-11, "divergence_factor": 1e3})
+    centre = _centre_reader(model)
     observables = model.problem.observables()
-    if not _centre_value(model, state.u) <= math.log(observables["eps_min"]) + 1e-9 < math.log(observables["eps_max"]) - 3:
+    if not centre(state.u) <= math.log(observables["eps_min"]) + 1e-9 < math.log(observables["eps_max"]) - 3:
         # a cluster below the critical nucleus's size dissolves: Newton finds the homogeneous gas
         raise ConvergenceError(f"Newton from a cluster of radius {radius:g} at f = {f_guess:.6g} did not find a centred "
                                f"cluster (eps from {observables['eps_min']:.3g} to {observables['eps_max']:.3g}); "
@@ -148,13 +145,14 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
     a = diameter / 2
     halves, folds, iterations = [], [], 0
     for direction in (-1, 1):
-        _load(model, state)
+        load_field(model.problem, state.u, state.s)
+        model.problem.set_parameter("f", state.p)
         centres: list[float] = []
         solver = ConfirmedStability(model.problem, ps.STABILITY) if stability else None
-        settings = ContinuationSettings(**{**vars(ps.CONTINUATION), "direction": direction, "max_steps": max_steps})
+        settings = replace(ps.CONTINUATION, direction=direction, max_steps=max_steps)
         try:
             branch = continuation(model.problem, "f", bounds, settings, events=[Fold()], stability=solver,
-                                  on_point=lambda system, point, x: centres.append(_centre_value(model, x.u)))
+                                  on_point=lambda system, point, x: centres.append(centre(x.u)))
         except ConvergenceError as error:
             branch = getattr(error, "branch", None)
             if branch is None or not branch.points:
@@ -173,6 +171,17 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
              max(r["f"] for r in halves[1]), len(folds))
     return RoundCluster(domain, {"f": f_guess, "radius": radius}, halves[0] + halves[1], folds,
                         time.perf_counter() - started, iterations, model.problem.size() + 1)
+
+
+def formed(rows: list[dict]) -> list[dict]:
+    """The points whose densest point is the centre, packed (below 1e-6): a formed round cluster."""
+    return [row for row in rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]]
+
+
+def fit_window(rows: list[dict], radius: float, xi: float, smallest: float = 0.0) -> list[dict]:
+    """The formed clusters of radius at least `smallest` with room for the gas to reach its plateau
+    before the wall: a gap radius - R_c of at least 5 gas decay lengths xi."""
+    return [row for row in formed(rows) if radius - row["R_c"] >= 5 * xi and row["R_c"] >= smallest]
 
 
 def curvature_fit(R_c, p, P_star: float, order: int = 2) -> dict:

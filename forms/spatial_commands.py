@@ -273,8 +273,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
         high = max(args.switch_stop, point.value)
         log.info("switching at branch point %d, the %s at f = %.10f (mode %s), onto the phase-separated branches "
                  "(f from %g to %g)", at, point.kind, point.value, entry["mode"], low, high)
+        stream = None if out is None else str(out / f"switched_{at}_{{mode}}_{{sign}}.jsonl")
         try:
-            stream = None if out is None else str(out / f"switched_{at}_{{mode}}_{{sign}}.jsonl")
             followed = follow(model, point, (low, high), keep_states=True, stream=stream)
         except ConvergenceError as error:
             # the homogeneous branch and its branch points stand; the failure is reported, not hidden
@@ -282,6 +282,12 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
             records.append({"error": str(error), "from_branch_point": at})
             continue
         for phase in followed:
+            switched = phase.switched
+            if not phase.rows:
+                records.append({"error": switched.error, "from_branch_point": at, "direction": switched.mode,
+                                "sign": switched.sign})
+                phase.destroy()
+                continue
             record = phase.as_record()
             for attempt in record["attempts"]:  # a failed attempt has no departure
                 if not math.isfinite(attempt["departure"]):
@@ -290,14 +296,8 @@ def _switched_branches(args, model, branch, bifurcations, out) -> tuple[list[dic
             record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
             record["from_branch_point"] = at
             record["timing"] = _split(phase.branch.seconds)
-            record["newton_iterations"] = sum(point.newton_iterations for point in phase.branch.points)
-            if not rows:
-                record = {"error": record["error"], "from_branch_point": at, "direction": record["direction"],
-                          "sign": record["sign"]}
-                records.append(record)
-                phase.destroy()
-                continue
-            index = len(_followed({"branches": records}))
+            record["newton_iterations"] = sum(accepted.newton_iterations for accepted in phase.branch.points)
+            index = len(profiles)  # one profile per followed branch so far
             records.append(record)
             if phase.switched.leaves < 0 and not phase.folds and min(record["f"]) <= low:
                 log.warning("switched branch %d left its branch point backwards and reached f = %g without turning: "

@@ -24,23 +24,13 @@ import numpy as np
 from bifurcation.errors import ConvergenceError
 from forms.area_rule import binodal
 from forms.parameters import preset
-from forms.round_cluster import centred_cluster, curvature_fit, flat_front
+from forms.round_cluster import centred_cluster, curvature_fit, fit_window, flat_front, formed
 from forms.phase_separated import gas_decay_length
 from studies._common import run_study
 
 GAMMA = 0.9
 CELLS_PER_DIAMETER = 2
 log = logging.getLogger(__name__)
-
-
-def centred(rows: list[dict]) -> list[dict]:
-    """The points whose densest point is the centre, packed (below 1e-6): a formed round cluster."""
-    return [row for row in rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]]
-
-
-def fit_window(rows: list[dict], radius: float, xi: float, smallest: float = 0.0) -> list[dict]:
-    """The formed clusters of radius at least `smallest` with room for the gas (see the module's docstring)."""
-    return [row for row in centred(rows) if radius - row["R_c"] >= 5 * xi and row["R_c"] >= smallest]
 
 
 SMALLEST = (0.0, 20.0, 30.0)  # the fit windows' lower ends in R_c: the extrapolation's dependence on them
@@ -93,7 +83,7 @@ def plot(data: dict):
     for i, case in enumerate(c for c in data["cases"] if "rows" in c):
         color = f"C{i}"
         label = f"D = {case['diameter']:g}, P{case['degree']}"
-        rows = sorted(centred(case["rows"]), key=lambda row: row["R_c"])
+        rows = sorted(formed(case["rows"]), key=lambda row: row["R_c"])
         R = np.array([row["R_c"] for row in rows])
         p = np.array([row["p"] for row in rows])
         left.plot(1 / R, p, ".", color=color, ms=3, label=f"{label}: centred clusters")

@@ -6,7 +6,7 @@ import pytest
 
 from forms.area_rule import binodal
 from forms.parameters import preset
-from forms.round_cluster import centred_cluster, curvature_fit, equimolar_radius
+from forms.round_cluster import centred_cluster, curvature_fit, equimolar_radius, fit_window
 from forms.phase_separated import gas_decay_length
 
 GAMMA = 0.9
@@ -50,9 +50,7 @@ def test_pressure_exceeds_the_area_rule_like_one_over_the_radius_and_extrapolate
     result, P_star, xi = cluster
     a = result.domain.length / 2
     # a close-packed core, and room for the gas to reach its plateau before the wall
-    window = [row for row in result.rows if row["eps_centre"] < 1e-6 and row["eps_centre"] <= (1 + 1e-9) * row["eps_min"]
-              and a - row["R_c"] >= 5 * xi]
-    window.sort(key=lambda row: row["R_c"])
+    window = sorted(fit_window(result.rows, a, xi), key=lambda row: row["R_c"])
     R = np.array([row["R_c"] for row in window])
     excess = np.array([row["p"] for row in window]) - P_star
     assert len(R) >= 6 and R[-1] > 1.5 * R[0]
