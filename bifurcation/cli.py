@@ -311,6 +311,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if root:
             print(f"{PROGRAM}: error: {_describe(error)}", file=sys.stderr)
         return EnvironmentFault.exit_status
+    except MemoryError:
+        # std::bad_alloc from dolfinx or PETSc arrives as a MemoryError with no message: what to do
+        # is the useful line (whatever was streamed under --out before it stays there). Printed by
+        # the rank that ran out, which need not be rank 0.
+        print(f"{PROGRAM}: error: out of memory; use a coarser mesh (--cells, --degree) or more memory "
+              f"(more nodes under mpirun)", file=sys.stderr)
+        return EnvironmentFault.exit_status
     except Exception as error:
         blamed = None if petsc is None else petsc.blame(error)
         if blamed is None:
