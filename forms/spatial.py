@@ -107,7 +107,34 @@ class Domain:
             return self.length * self.rect_width
         return math.pi * self.length**2 / (4 * DISK_FRACTIONS[self.shape])
 
+    def estimated_unknowns(self) -> float:
+        """The field's number of dofs, counted for the rectangle and the interval, estimated for the
+        disks from their area (equilateral cells of side length/cells, as gmsh makes them)."""
+        p = self.degree
+        if self.shape == "interval":
+            return float(self.cells * p + 1)
+        if self.shape == "rectangle":
+            nx, ny = self.cells, max(1, round(self.cells * self.rect_width / self.length))
+            vertices = (nx + 1) * (ny + 1) + nx * ny  # crossed diagonals add a vertex per square
+            edges = nx * (ny + 1) + (nx + 1) * ny + 4 * nx * ny
+            return float(vertices + (edges if p == 2 else 0))
+        h = self.length / self.cells
+        triangles = self.measure / (math.sqrt(3) / 4 * h**2)
+        return triangles / 2 * (4 if p == 2 else 1)  # a vertex per two triangles, three edges per vertex
+
+    @property
+    def nonzeros_per_row(self) -> float:
+        """The average nonzeros of a Jacobian row (a dof's neighbours through the cells, itself included)."""
+        return {(1, 1): 3.0, (1, 2): 4.0, (2, 1): 7.0, (2, 2): 19.0}[(self.dim, self.degree)]
+
     def build(self, comm):
+        """The mesh, distributed over comm; a mesh whose run could not fit in memory is refused first."""
+        from bifurcation.resources import check_memory
+
+        size = {"interval": "length", "rectangle": "side"}.get(self.shape, "diameter")
+        check_memory(f"--cells {self.cells} on a {self.shape} of {size} {self.length:g} (P{self.degree})",
+                     self.estimated_unknowns(), self.nonzeros_per_row, comm,
+                     "lower --cells, or run on more nodes")
         if self.shape == "interval":
             return _compat.interval_mesh(comm, self.cells, self.length)
         if self.shape == "rectangle":
