@@ -2,6 +2,7 @@
 # make test   install what is missing, then run the tests, serial and under mpirun -n 2
 # make bench  benchmarks, printing their figures
 # make figures  the plots of docs/results.md
+# make docs  the documentation site in build/docs/html (warnings are errors), and its doctests
 # make test-trixie  the same tests in a Debian 13 chroot (dolfinx 0.9), serial and under mpirun -n 2,
 #                   then compare-legs; the chroot is built once per package list, in /var/cache/granular-bif
 # make compare-legs  the Bratu fold, the spinodal and a binodal on both legs, agreeing to 1e-12
@@ -17,11 +18,12 @@ PYTHON := $(VENV)/bin/python
 MPIRUN := mpirun --allow-run-as-root --oversubscribe
 DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-real python3-mpi4py \
 	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-venv python3-pip \
-	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin
+	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin \
+	python3-sphinx python3-myst-parser
 INSTALLED := $(VENV)/.installed
 OUT := results
 
-.PHONY: run test test-serial test-mpi test-trixie compare-legs run-trixie bench figures deps clean
+.PHONY: run test test-serial test-mpi test-trixie compare-legs run-trixie bench figures docs deps clean
 .DEFAULT_GOAL := run
 
 deps:
@@ -97,6 +99,15 @@ figures: deps $(INSTALLED)
 	$(PYTHON) -m studies.fig2 --out docs/figures
 	$(PYTHON) -m studies.phase_diagram --out docs/figures
 	rm -f docs/figures/*.json docs/figures/*.pdf
+
+# The site: sources are docs/ (its Markdown pages as they are), configuration and the site's own
+# pages in docs/site. Warnings are errors; -b doctest runs the how-to's code blocks.
+DOCS_BUILD := build/docs
+SPHINX := $(PYTHON) -m sphinx -W --keep-going -c docs/site
+docs: deps $(INSTALLED)
+	$(SPHINX) -b html docs $(DOCS_BUILD)/html
+	$(SPHINX) -b doctest docs $(DOCS_BUILD)/doctest
+	@echo "documentation: $(DOCS_BUILD)/html/index.html"
 
 clean:
 	rm -rf $(VENV) $(OUT) *.egg-info
