@@ -56,7 +56,7 @@ class BifurcationProblem:
     functionals  name -> rank-0 form, evaluated (globally) at each point of a branch
     mass         optional rank-2 form M(du, v): the time-derivative term of M du/dt = -F, positive
                  on the field; stability is the spectrum of -d(F, G)/d(u, s) against diag(M, 0)
-    inner_product  optional rank-2 form: the field's inner product for eigenvectors (and arclength)
+    inner_product  optional rank-2 form: the field's inner product in which eigenvectors are normalised
     observables  optional callable returning {name: float} (global, the same on every rank) at the
                  loaded state: quantities that are not integrals, such as a field's minimum
     compile_options  optional {"form_compiler_options": {...}, "jit_options": {...}} for every form

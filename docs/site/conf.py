@@ -21,14 +21,17 @@ exclude_patterns = ["figures/*.json", "figures/*.pdf", "site/_extra"]
 html_extra_path = ["_extra"]  # build/docs/html/index.html: a redirect to the index page
 myst_heading_anchors = 3
 html_theme = "alabaster"
-html_theme_options = {"page_width": "1100px", "sidebar_width": "240px"}
+# docstrings and pages have lines of up to 120 columns
+html_theme_options = {"page_width": "1320px", "sidebar_width": "250px", "body_max_width": "1040px"}
 html_title = "granular-bif"
 default_role = "literal"  # `name` in docstrings and pages is code, as in the plain-text sources
 highlight_language = "none"  # unlabelled blocks are commands and formulas, not Python
+smartquotes = False  # u'' is a second derivative, not a quotation
 
 autodoc_member_order = "bysource"
-autodoc_default_options = {"members": True, "show-inheritance": False}
+autodoc_default_options = {"members": True}
 autodoc_typehints = "signature"
+autodoc_typehints_format = "short"
 autoclass_content = "class"
 
 
@@ -65,6 +68,9 @@ def _escaped(line: str) -> str:
     bullet = _BULLET.match(line)
     prefix, line = (bullet.group(0), line[bullet.end():]) if bullet else ("", line)
     parts = line.split("`")
+    for i in range(2, len(parts), 2):  # `Constant`s: a literal ends only before a space or punctuation
+        if parts[i][:1].isalnum():
+            parts[i] = "\\ " + parts[i]
     return prefix + "`".join(_SPECIAL.sub(r"\\\1", part) if i % 2 == 0 else part for i, part in enumerate(parts))
 
 
@@ -95,5 +101,14 @@ def _plain_text(app, what, name, obj, options, lines: list[str]) -> None:
     lines[:] = out
 
 
+def _signature(app, what, name, obj, options, signature, return_annotation):
+    """A dataclass field's default_factory shows as <factory>, which the Python domain cannot
+    parse (the whole signature would then be shown as raw text): shown as ... instead."""
+    if signature is not None:
+        signature = signature.replace("<factory>", "...")
+    return signature, return_annotation
+
+
 def setup(app):
     app.connect("autodoc-process-docstring", _plain_text)
+    app.connect("autodoc-process-signature", _signature)
