@@ -294,8 +294,10 @@ def bifurcation_diagram(problem, parameter: str, settings: DiagramSettings, symm
 
     symmetries   maps State -> State of the problem's symmetry group (without the identity):
                  a new branch that is the image of a known one is recorded as `mirror_of` it
-    folder       if given, one JSON-lines stream per branch there (`branch-<id>.jsonl`, named in
-                 each branch's `stream`) and the tree so far as `diagram.json` after each branch
+    folder       if given, one JSON-lines stream per branch there (the start branch's
+                 `branch-0.jsonl`, a switched one's `branch-<parent>.<branch point>.<mode>.<sign>.jsonl`,
+                 named in each branch's `stream`) and the tree so far as `diagram.json`, rewritten
+                 after every branch point
 
     Returns the Diagram; raises ConvergenceError only if the start branch cannot be continued.
     """
@@ -308,7 +310,7 @@ def bifurcation_diagram(problem, parameter: str, settings: DiagramSettings, symm
     branches: list[DiagramBranch] = []
     not_followed: list[dict] = []
     record_settings = io.to_jsonable({"bounds": list(settings.bounds), "depth": settings.depth,
-                                      "max_points": settings.max_points, "budget": str(settings.budget),
+                                      "max_points": settings.max_points, "budget": None if math.isinf(settings.budget) else settings.budget,
                                       "match_points": settings.match_points,
                                       "match_tolerance": settings.match_tolerance, "confirm": settings.confirm,
                                       "continuation": asdict(base), "switch": asdict(settings.switch),
@@ -335,8 +337,12 @@ def bifurcation_diagram(problem, parameter: str, settings: DiagramSettings, symm
             matcher.template = state.copy()
         root.states.append(_snapshot(state))
 
-    engine_branch = continuation(problem, parameter, settings.bounds, base, [Fold()], stream(0), True,
-                                 stability=stability, on_point=collect)
+    try:
+        engine_branch = continuation(problem, parameter, settings.bounds, base, [Fold()], stream(0), True,
+                                     stability=stability, on_point=collect)
+    except BaseException:
+        stability.destroy()
+        raise
     _fill(root, engine_branch, parameter, fold_tolerance)
     branches.append(root)
     matcher.add(root)
@@ -362,7 +368,8 @@ def bifurcation_diagram(problem, parameter: str, settings: DiagramSettings, symm
                 continue
             children = _switch_at(problem, parent, index, point, settings, base, stability, matcher, branches,
                                   stream, spent, fold_tolerance)
-            record["action"] = "switched" if children else "not entered"
+            if record["action"] == "pending":  # else _switch_at said why it could not switch
+                record["action"] = "switched" if children else "not entered"
             record["children"] = [child.id for child in children]
             for child in children:
                 if child.error and child.error.startswith("budget spent"):

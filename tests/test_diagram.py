@@ -179,6 +179,19 @@ def test_budget_stops_new_branches_and_streams_each_branch(tmp_path):
     assert json.loads((tmp_path / "diagram.json").read_text())["stop_reason"] == "budget spent"
 
 
+def test_each_branch_streams_to_its_own_file(tmp_path):
+    problem, mirror = allen_cahn(10)
+    result = bifurcation_diagram(problem, "m", replace_bounds(settings(1)), symmetries=[mirror], folder=tmp_path)
+    assert [b.stream for b in result.branches] == ["branch-0.jsonl", "branch-0.0.0.plus.jsonl",
+                                                   "branch-0.0.0.minus.jsonl"]
+    for branch in result.branches:
+        records = [json.loads(line) for line in (tmp_path / branch.stream).read_text().splitlines()]
+        points = [r for r in records if r["type"] == "point"]
+        assert [p["parameters"]["m"] for p in points] == [p["parameters"]["m"] for p in branch.points]
+        assert records[-1]["type"] == "end"
+    assert json.loads((tmp_path / "diagram.json").read_text()) == json.loads(json.dumps(result.as_record()))
+
+
 def replace_bounds(base: DiagramSettings, bounds=(-0.7, -0.5)) -> DiagramSettings:
     from dataclasses import replace
 
