@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -111,8 +111,8 @@ class DiagramBranch:
     images: list = field(default_factory=list, repr=False)  # each state's images under the symmetries
 
     def as_record(self) -> dict:
-        skip = {"states", "located", "images"}
-        return {key: value for key, value in asdict(self).items() if key not in skip}
+        kept = [f.name for f in fields(self) if f.repr]  # not the states, kept only while matching
+        return io.to_jsonable({name: getattr(self, name) for name in kept})
 
 
 @dataclass
