@@ -25,7 +25,7 @@ from forms import closures as cl
 from forms.homogeneous import balance_residuals, homogeneous_state, negative_compressibility, pressure_slope
 from forms.homogeneous_branch import homogeneous_problem, spinodal_test
 from forms.parameters import preset
-from forms.plotting import plot_by_stability
+from forms.plots.stability import plot_by_stability
 from studies._common import run_study
 
 GAMMA = 0.9

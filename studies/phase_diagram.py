@@ -34,7 +34,8 @@ import numpy as np
 from forms.area_rule import binodal
 from forms.homogeneous import spinodal
 from forms.parameters import preset
-from forms.phase_diagram import figure, phase_diagram
+from forms.phase_diagram import phase_diagram
+from forms.plots.phase_diagram import figure
 from studies._common import run_study
 
 

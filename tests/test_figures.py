@@ -14,7 +14,8 @@ def _lines(axes):
 
 
 def _diagram(**changes):
-    from forms.phase_diagram import figure, phase_diagram
+    from forms.phase_diagram import phase_diagram
+    from forms.plots.phase_diagram import figure
 
     gamma_max = changes.pop("gamma_max", None)
     data = io.to_jsonable(phase_diagram(preset("fig3", **changes), gamma_max=gamma_max, points=6).as_dict())
@@ -58,7 +59,7 @@ def _solid_and_dashed(axes):
 
 
 def test_homogeneous_branch_plot_dashes_the_unstable_stretch_and_has_a_title():
-    from forms.branch_commands import figure
+    from forms.plots.homogeneous_branch import figure
 
     f = np.linspace(0.1, 0.9, 17)
     fig = figure(_branch_data(f, f * (1 - f)))  # maximum at f = 0.5: unstable beyond

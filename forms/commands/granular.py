@@ -163,7 +163,8 @@ def _phase_diagram_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _phase_diagram(args: argparse.Namespace) -> Report:
-    from forms.phase_diagram import VARIANTS, figure, phase_diagram
+    from forms.phase_diagram import VARIANTS, phase_diagram
+    from forms.plots.phase_diagram import figure
 
     params = model_from_args(args)
     if args.gamma_max is not None and args.gamma_max <= params.gamma1:

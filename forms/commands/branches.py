@@ -13,7 +13,7 @@ import numpy as np
 from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import ConvergenceError, InputError
-from forms.commands import add_model_options, model_from_args
+from forms.commands.granular import add_model_options, model_from_args
 from forms.parameters import ParameterError
 
 __all__ = ["COMMANDS"]
