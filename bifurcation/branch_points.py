@@ -15,7 +15,8 @@ At the located point:
 
 * multiplicity: the number of computed eigenvalues within `cluster` x (median |lambda|) of
   zero, and at least the jump of the count;
-* kind: `pitchfork` where the quadratic coefficient of the bifurcation equation,
+* kind: `fold` where the parameter turns between the two points (an eigenvalue crosses zero at a
+  fold too: the count changes there without a new branch); otherwise `pitchfork` where the quadratic coefficient of the bifurcation equation,
   a = <w, D^2(F, G)[v, v]> (v the critical mode, w the left null vector), vanishes: a symmetry of
   the problem maps v to -v (the reflection of an interval for cos(pi x/L), a rotation by pi for a
   disk's m = 1 modes); `branch_point` (transcritical) otherwise. |a| is compared with
@@ -171,7 +172,10 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         if i not in order:
             mode.destroy()
     coefficient = quadratic_coefficient(system, solver, critical[0])
-    kind = "pitchfork" if coefficient < PITCHFORK_TOLERANCE else "branch_point"
+    if (state.p - x.p) * (y.p - state.p) < 0:  # the parameter turns between x and y
+        kind = "fold"
+    else:
+        kind = "pitchfork" if coefficient < PITCHFORK_TOLERANCE else "branch_point"
     from bifurcation.continuation import point_record
 
     record = point_record(system, state)

@@ -1,0 +1,510 @@
+"""The spatial bifurcation analysis as one library call: `branches(params, domain, settings)`.
+
+The homogeneous state on a mesh is continued in f with the eigenvalues nearest zero at every
+point; its branch points are located, classified and compared with the dispersion relation
+(`forms.spatial.finite_size_spinodal`), and the phase-separated branches are switched onto at
+the chosen ones and followed through their folds (`forms.phase_separated.follow`). The result
+is plain data: `to_json` gives the `granular-bif branches` JSON, `forms.plots.branches` the
+figures. With `out`, the run also streams its points (`branches.jsonl`, one file per switched
+branch) and writes its fields for ParaView (`homogeneous.xdmf`, `branch_<i>.xdmf`).
+
+    from forms.parameters import preset
+    from forms.spatial import Domain
+    from forms.branches import BranchesSettings, branches, to_json
+
+    result = branches(preset("fig3"), Domain(1, "interval", 50.0, None, 200, 1),
+                      BranchesSettings(f_start=0.78, f_stop=0.9, switch_low=0.6))
+    [(bp.kind, bp.f, bp.f_analytic) for bp in result.branch_points]
+    [(fold.branch, fold.f) for fold in result.folds]
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Union
+
+import numpy as np
+
+from bifurcation.errors import ConvergenceError, InputError
+from forms.parameters import ModelParameters, ParameterError
+
+if TYPE_CHECKING:  # forms.spatial loads dolfinx, which the command line imports only to run
+    from forms.spatial import Domain
+
+__all__ = ["BranchesSettings", "BranchesResult", "HomogeneousPoint", "HomogeneousBranchPoint", "SwitchedFold",
+           "SwitchedBranchResult", "branches", "to_json", "describe", "STREAM"]
+
+log = logging.getLogger(__name__)
+STREAM = "branches.jsonl"
+SwitchAt = Union[None, str, tuple]
+
+
+@dataclass(frozen=True)
+class BranchesSettings:
+    """How `branches` runs; each setting is the command-line option of the same name.
+
+    f_start, f_stop   the homogeneous branch is continued in f from f_start to f_stop (0 < f < 1)
+    step, max_steps   the largest arclength step (1e-6 to 0.2) and at most this many steps
+    nev               eigenvalues computed nearest zero at every point (>= 1)
+    switch            switch onto the phase-separated branches (False: the homogeneous branch only)
+    switch_at         the branch points switched at, counted from 0 in the order they are found:
+                      None (the first; on the whole disk the first axisymmetric one), "all", or indices
+    switch_stop       the switched branches are followed in f up to switch_stop
+    switch_low        and down to switch_low (None: the lower of f_start and f_stop)
+    """
+
+    f_start: float = 0.5
+    f_stop: float = 0.95
+    step: float = 0.05
+    max_steps: int = 1000
+    nev: int = 6
+    switch: bool = True
+    switch_at: SwitchAt = None
+    switch_stop: float = 0.97
+    switch_low: float | None = None
+
+    def __post_init__(self):
+        fillings = [("--f-start", self.f_start), ("--f-stop", self.f_stop), ("--switch-stop", self.switch_stop)]
+        if self.switch_low is not None:
+            fillings.append(("--switch-low", self.switch_low))
+        for option, value in fillings:
+            if not 0 < value < 1:
+                raise InputError(f"{option} {value!r} is outside the allowed range: 0 < f < 1")
+        if self.f_start == self.f_stop:
+            raise InputError("--f-start and --f-stop must differ")
+        if self.switch_low is not None and self.switch_low >= self.switch_stop:
+            raise InputError(f"--switch-low {self.switch_low!r} must lie below --switch-stop {self.switch_stop!r}")
+        if not 1e-6 <= self.step <= 0.2:
+            raise InputError(f"--step {self.step!r} is outside the allowed range: 1e-6 <= step <= 0.2")
+        for option, value in (("--max-steps", self.max_steps), ("--nev", self.nev)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"{option} {value!r} is outside the allowed range: an integer >= 1")
+        if self.switch_at is not None and self.switch_at != "all":
+            indices = tuple(self.switch_at)
+            if not indices or any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in indices):
+                raise InputError(f"--switch-at {self.switch_at!r} is not 'all' or a list of branch point indices >= 0")
+            object.__setattr__(self, "switch_at", tuple(sorted(set(indices))))
+
+    @property
+    def direction(self) -> int:
+        return 1 if self.f_stop > self.f_start else -1
+
+
+@dataclass(frozen=True)
+class HomogeneousPoint:
+    """An accepted point of the homogeneous branch."""
+
+    f: float
+    p: float
+    n_unstable: int
+    eigenvalues: tuple[float, ...]  # real parts of the eigenvalues nearest zero (> 0: growing)
+    newton_iterations: int
+    stability: dict  # the stability record of the point (n_unstable, count, eigenvalues_re, ...)
+
+
+@dataclass
+class HomogeneousBranchPoint:
+    """A branch point of the homogeneous branch, with the Neumann mode of the domain it is and where
+    the dispersion relation puts it."""
+
+    index: int  # in the order found, as --switch-at counts
+    f: float
+    p: float
+    gamma: float
+    kind: str  # pitchfork or branch_point
+    k: float  # wavenumber of the first critical mode, from its Rayleigh quotient
+    k_modes: list[float]
+    multiplicity: int
+    parameter_error: float
+    quadratic_coefficient: float
+    n_unstable_before: int
+    n_unstable_after: int
+    eigenvalues: list[float]
+    eps_min: float
+    mode: str  # the nearest Neumann mode of the domain
+    k_exact: float
+    multiplicity_exact: int
+    f_analytic: float | None  # the dispersion relation's branch point of that mode (None: none below f = 1)
+    modes: list = field(default_factory=list, repr=False)  # (dof coordinates, values) of each critical mode, rank 0
+
+    def as_dict(self) -> dict:
+        return {"f": self.f, "p": self.p, "gamma": self.gamma, "kind": self.kind, "k": self.k, "k_modes": self.k_modes,
+                "multiplicity": self.multiplicity, "parameter_error": self.parameter_error,
+                "quadratic_coefficient": self.quadratic_coefficient, "n_unstable_before": self.n_unstable_before,
+                "n_unstable_after": self.n_unstable_after, "eigenvalues": self.eigenvalues, "eps_min": self.eps_min,
+                "mode": self.mode, "k_exact": self.k_exact, "multiplicity_exact": self.multiplicity_exact,
+                "f_analytic": self.f_analytic}
+
+
+@dataclass(frozen=True)
+class SwitchedFold:
+    """A fold of a switched branch: `branch` is its index among the followed switched branches."""
+
+    f: float
+    p: float
+    branch: int
+
+    def as_dict(self) -> dict:
+        return {"kind": "fold", "f": self.f, "p": self.p, "branch": self.branch, "multiplicity": 1, "k": None}
+
+
+@dataclass
+class SwitchedBranchResult:
+    """One switch attempt: `record` is its JSON record (per point f, p, eps_min, f_gas, n_unstable,
+    and from_branch_point, direction, sign, folds, stability_changes, ...; a branch point refused or
+    a branch that could not be entered has its error only); `profiles` (f, dof coordinates,
+    zeta - 1) at up to 8 points (1D) or 4 (2D), rank 0."""
+
+    record: dict
+    profiles: list = field(default_factory=list, repr=False)
+
+    @property
+    def followed(self) -> bool:
+        return "f" in self.record
+
+
+@dataclass
+class BranchesResult:
+    """What `branches` found. `branch_points` are the homogeneous branch's own; `folds` those of the
+    switched branches, each naming its branch (an index into `followed`)."""
+
+    params: ModelParameters
+    domain: Domain
+    settings: BranchesSettings
+    homogeneous: list[HomogeneousPoint]
+    branch_points: list[HomogeneousBranchPoint]
+    folds: list[SwitchedFold]
+    switched: list[SwitchedBranchResult]
+    stop_reason: str
+    counts: dict
+    timing: dict  # seconds: setup_s, assembly_s, factorisation_s, solves_s, eigen_s, python_s, ..., total_s
+    resolution: dict  # k_max, where, and the cells per shortest unstable wavelength
+    binodal: dict | None  # the area rule's P* and f_gas at this Gamma
+    unknowns: int
+    ranks: int
+    out: Path | None = None
+    fields: dict = field(default_factory=dict)  # field file -> what its XDMF "time" is
+
+    @property
+    def followed(self) -> list[SwitchedBranchResult]:
+        """The switched branches that have points."""
+        return [b for b in self.switched if b.followed]
+
+
+def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings = BranchesSettings(), *,
+             out: Path | str | None = None, checkpoint=None,
+             on_point: Callable | None = None, comm=None) -> BranchesResult:
+    """The homogeneous branch of the spatial model on `domain`, its branch points and the switched
+    branches; returns a BranchesResult.
+
+    out: a folder for the point streams and the XDMF fields (None: nothing is written).
+    checkpoint: a `bifurcation.checkpoint.Checkpoint` saved at every point of the homogeneous branch
+    (resumed from when it exists). on_point(point): called at every accepted point of the
+    homogeneous branch (a `bifurcation.continuation.Point`), after the progress line is logged.
+    Raises InputError for a bad model parameter (naming its option), ConvergenceError where the
+    homogeneous branch cannot be continued; a switched branch that fails keeps its error in its record.
+    """
+    from mpi4py import MPI
+
+    from bifurcation.continuation import ContinuationSettings, continuation
+    from bifurcation.eigen import StabilitySettings, StabilitySolver
+    from forms.spatial import spatial_model
+
+    comm = MPI.COMM_WORLD if comm is None else comm
+    out = None if out is None else Path(out)
+    started = time.perf_counter()
+    try:
+        model = spatial_model(params, domain, settings.f_start, comm=comm)
+    except ParameterError as error:
+        raise InputError(error.for_option(f"--{error.name}")) from None
+    problem = model.problem
+    log.info("%s, %d cells, P%d: %d unknowns on %d rank(s); homogeneous branch from f = %g to %g",
+             describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, settings.f_start,
+             settings.f_stop)
+    resolution = _resolution(params, domain, settings.f_start, settings.f_stop)
+    if resolution["cells_per_wavelength"] < 10:
+        log.warning("the mesh is too coarse for the shortest unstable wavelength 2 pi/k_max = %.4g "
+                    "(k_max = %.4g, at f = %.4g): %.1f cells per wavelength, at least 10 are needed; "
+                    "raise --cells (or --degree)", 2 * math.pi / resolution["k_max"], resolution["k_max"],
+                    resolution["f"], resolution["cells_per_wavelength"])
+    solver = StabilitySolver(problem, StabilitySettings(nev=settings.nev))
+    # f is the time of the homogeneous series where it increases along the run; else the arclength
+    clock = "f" if settings.direction > 0 else "arclength"
+    fields = {}
+    series = None
+    if out is not None:
+        from bifurcation.fields import FieldSeries
+
+        series = FieldSeries(out / "homogeneous.xdmf", model.mesh, {"zeta": model.zeta_expression()}, time=clock,
+                             constants=("f",))
+        fields["homogeneous.xdmf"] = {"time": clock, "fields": ["zeta", "f", "mode_<i>_<j>"]}
+    times = []
+
+    def accepted(system, point, state):
+        f = point.parameters["f"]
+        times.append(f if clock == "f" else (times[-1] if times else 0.0) + abs(point.step))
+        if series is not None:
+            series.write(times[-1], {"f": f})
+        log.info("f = %.10f  p = %.8g  unstable %d  (%d Newton iterations)", f, point.functionals["p"],
+                 point.stability["n_unstable"], point.newton_iterations)
+        if on_point is not None:
+            on_point(point)
+
+    continuation_settings = ContinuationSettings(step=min(settings.step, 0.02), max_step=settings.step,
+                                                 max_steps=settings.max_steps, direction=settings.direction)
+    setup = time.perf_counter() - started
+    branch = continuation(problem, "f", (settings.f_start, settings.f_stop), continuation_settings, stability=solver,
+                          stream=None if out is None else out / STREAM, on_point=accepted, keep_event_states=True,
+                          checkpoint=checkpoint)
+    homogeneous = [HomogeneousPoint(p.parameters["f"], p.functionals["p"], p.stability["n_unstable"],
+                                    tuple(p.stability["eigenvalues_re"]), p.newton_iterations, p.stability)
+                   for p in branch.points]
+    neumann = domain.neumann_modes(max(8, 2 * len(branch.branch_points)))
+    points = [_branch_point(model, index, bp, neumann) for index, bp in enumerate(branch.branch_points)]
+    if series is not None:
+        _write_modes(series, problem, branch, times, clock)
+        series.close()
+    solver.destroy()
+    switched_started = time.perf_counter()
+    switched, folds = _switched_branches(settings, model, branch, points, out, fields)
+    switched_seconds = time.perf_counter() - switched_started
+    for bp in branch.branch_points:
+        bp.destroy()
+    timing = {"setup_s": setup, **_split(branch.seconds), "switched_branches_s": switched_seconds}
+    followed = [b.record["timing"] for b in switched if b.followed]
+    timing["switched"] = {key: sum(t[key] for t in followed) for key in followed[0]} if followed else None
+    timing["total_s"] = time.perf_counter() - started
+    return BranchesResult(params, domain, settings, homogeneous, points, folds, switched, branch.stop_reason,
+                          branch.counts, timing, resolution, _binodal(params), problem.size() + 1, comm.size, out,
+                          fields)
+
+
+def _branch_point(model, index: int, bp, neumann: list) -> HomogeneousBranchPoint:
+    """The engine's branch point as the model sees it: its modes' wavenumbers, the nearest Neumann
+    mode of the domain, and where the dispersion relation F k^2 + dPhi/dzeta = 0 puts that mode's
+    branch point (no mesh: the 0D closures)."""
+    from forms.spatial import finite_size_spinodal, mode_wavenumber
+
+    ks = [mode_wavenumber(model, mode.u) for mode in bp.modes]
+    k_exact, multiplicity, label = min(neumann, key=lambda mode: abs(mode[0] - ks[0]))
+    try:
+        f_analytic = finite_size_spinodal(model.params, k_exact)
+    except InputError:
+        f_analytic = None
+    record = bp.record
+    return HomogeneousBranchPoint(
+        index, bp.value, record["functionals"]["p"], record["parameters"]["gamma"], bp.kind, ks[0], ks,
+        bp.multiplicity, record["parameter_error"], bp.quadratic_coefficient, bp.count_before, bp.count_after,
+        [float(v.real) for v in bp.eigenvalues], record["observables"]["eps_min"], label, k_exact, multiplicity,
+        f_analytic, [model.gather_field(mode.u)[:2] for mode in bp.modes])
+
+
+def _write_modes(series, problem, branch, times: list[float], clock: str) -> None:
+    """The critical modes as `mode_<i>_<j>`, at the time of their branch point (f, or the arclength of
+    the point before it)."""
+    from dolfinx import fem
+
+    from bifurcation import _compat
+
+    for index, bp in enumerate(branch.branch_points):
+        at = bp.value if clock == "f" else (times[bp.index] if 0 <= bp.index < len(times) else 0.0)
+        for j, mode in enumerate(bp.modes):
+            function = fem.Function(problem.u.function_space)
+            mode.u.copy(_compat.petsc_vector(function))
+            _compat.scatter_forward(function)
+            series.write_function(function, f"mode_{index}_{j}", at)
+
+
+def _split(seconds: dict) -> dict:
+    """A continuation's wall time by what it was spent on (the rest is Python: the loop, tests, output)."""
+    split = {"assembly_s": seconds.get("assemble", 0.0) + seconds.get("eigen_assemble", 0.0),
+             "factorisation_s": seconds.get("factor", 0.0), "solves_s": seconds.get("solve", 0.0),
+             "eigen_s": seconds.get("eigen_eigen", 0.0), "continuation_s": seconds.get("total", 0.0)}
+    split["python_s"] = split["continuation_s"] - sum(split[k] for k in ("assembly_s", "factorisation_s", "solves_s", "eigen_s"))
+    return split
+
+
+def _binodal(params) -> dict | None:
+    """P* and f_gas of the area rule at this Gamma (the reference of the phase-separated branches)."""
+    from forms.area_rule import binodal
+
+    result = binodal(params, params.gamma)
+    P, f_gas = float(result.P[0]), float(result.f_gas[0])
+    return None if not np.isfinite(P) else {"P": P, "f_gas": f_gas}
+
+
+def _switchable(domain, point: HomogeneousBranchPoint) -> str | None:
+    """Why switching at this branch point is refused, or None."""
+    if domain.shape == "disk" and not point.mode.startswith("m = 0,"):
+        return ("on the whole disk its branches are circles of rotated copies (a zero eigenvalue all along "
+                "them); follow them on --domain half-disk")
+    return None
+
+
+def _chosen(settings: BranchesSettings, model, points: list[HomogeneousBranchPoint]) -> list[int]:
+    """The indices of the branch points to switch at."""
+    if settings.switch_at is None:
+        first = next((point.index for point in points if _switchable(model.domain, point) is None), 0)
+        if first == 0 and points[0].n_unstable_before > 0:
+            # the homogeneous state was unstable from the start: the lower modes' branch points lie
+            # below f_start, and the one switched at is a higher mode's (several clusters)
+            log.warning("the first branch point found (mode %s) has %d unstable mode(s) below it: --f-start %g lies "
+                        "beyond the branch points of the lower modes; start lower to switch at the first mode",
+                        points[0].mode, points[0].n_unstable_before, settings.f_start)
+        return [first]
+    if settings.switch_at == "all":
+        return list(range(len(points)))
+    missing = [i for i in settings.switch_at if i >= len(points)]
+    if missing:
+        log.warning("--switch-at %s: the homogeneous branch has %d branch point(s) (0 to %d); skipped",
+                    ",".join(map(str, missing)), len(points), len(points) - 1)
+    return [i for i in settings.switch_at if i < len(points)]
+
+
+def _switched_branches(settings: BranchesSettings, model, branch, points: list[HomogeneousBranchPoint], out,
+                       fields: dict) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
+    """Switch at the chosen branch points and follow every new branch; their results and their folds."""
+    if not settings.switch or not points:
+        return [], []
+    from forms.phase_separated import follow
+
+    results, folds = [], []
+    for at in _chosen(settings, model, points):
+        point, entry = branch.branch_points[at], points[at]
+        refused = _switchable(model.domain, entry) or (
+            "it was restored from a checkpoint without its state (run again without --resume to switch)"
+            if point.state is None else None)
+        if refused:
+            log.warning("no switching at branch point %d (f = %.10f, mode %s): %s", at, point.value, entry.mode, refused)
+            results.append(SwitchedBranchResult({"error": f"not switched: {refused}", "from_branch_point": at}))
+            continue
+        low = min(min(settings.f_start, settings.f_stop) if settings.switch_low is None else settings.switch_low,
+                  point.value)
+        high = max(settings.switch_stop, point.value)
+        log.info("switching at branch point %d, the %s at f = %.10f (mode %s), onto the phase-separated branches "
+                 "(f from %g to %g)", at, point.kind, point.value, entry.mode, low, high)
+        stream = None if out is None else str(out / f"switched_{at}_{{mode}}_{{sign}}.jsonl")
+        try:
+            followed = follow(model, point, (low, high), keep_states=True, stream=stream)
+        except ConvergenceError as error:
+            # the homogeneous branch and its branch points stand; the failure is reported, not hidden
+            log.warning("switching failed: %s", error)
+            results.append(SwitchedBranchResult({"error": str(error), "from_branch_point": at}))
+            continue
+        for phase in followed:
+            if not phase.rows:
+                results.append(SwitchedBranchResult({"error": phase.switched.error, "from_branch_point": at,
+                                                     "direction": phase.switched.mode, "sign": phase.switched.sign}))
+                phase.destroy()
+                continue
+            index = sum(result.followed for result in results)  # its index among the followed branches
+            record = _record(phase, at)
+            if phase.switched.leaves < 0 and not phase.folds and min(record["f"]) <= low:
+                log.warning("switched branch %d left its branch point backwards and reached f = %g without turning: "
+                            "its fold lies lower (lower --switch-low)", index, low)
+            folds.extend(SwitchedFold(fold["f"], fold["p"], index) for fold in phase.folds)
+            profiles, clock = _profiles(model, phase, out, index)
+            if clock is not None:
+                fields[f"branch_{index}.xdmf"] = {"time": clock, "fields": ["zeta", "f"]}
+            results.append(SwitchedBranchResult(record, profiles))
+            phase.destroy()
+    return results, folds
+
+
+def _record(phase, at: int) -> dict:
+    """The JSON record of a followed switched branch."""
+    record = phase.as_record()
+    for attempt in record["attempts"]:  # a failed attempt has no departure
+        if not math.isfinite(attempt["departure"]):
+            attempt["departure"] = None
+    rows = record.pop("points")
+    record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
+    record["from_branch_point"] = at
+    record["timing"] = _split(phase.branch.seconds)
+    record["newton_iterations"] = sum(accepted.newton_iterations for accepted in phase.branch.points)
+    return record
+
+
+def _profiles(model, phase, out, index: int) -> tuple[list, str | None]:
+    """(f, x, zeta - 1) at up to 8 points (1D) or 4 (2D) along the branch for the plots, and with `out`
+    every point's zeta (and f) in branch_<index>.xdmf; returns (profiles, what the file's time is).
+
+    The time is f where f increases along the whole branch; the arclength from its first point
+    where f turns (at a fold), so that it always increases."""
+    from bifurcation import _compat
+
+    problem = model.problem
+    f = np.array([point.parameters["f"] for point in phase.branch.points])
+    clock, times = "f", f
+    if not np.all(np.diff(f) > 0):
+        clock, times = "arclength", np.concatenate([[0.0], np.cumsum([abs(p.step) for p in phase.branch.points[1:]])])
+    series = None
+    if out is not None:
+        from bifurcation.fields import FieldSeries
+
+        series = FieldSeries(out / f"branch_{index}.xdmf", model.mesh, {"zeta": model.zeta_expression()}, time=clock,
+                             constants=("f",))
+    picks = set(np.linspace(0, len(phase.states) - 1, 8 if model.domain.dim == 1 else 4).round().astype(int).tolist())
+    shown = []
+    for i, state in enumerate(phase.states):
+        if series is None and i not in picks:
+            continue
+        state.u.copy(_compat.petsc_vector(problem.u))
+        _compat.scatter_forward(problem.u)
+        if series is not None:
+            series.write(float(times[i]), {"f": float(f[i])})
+        if i in picks:
+            x, u, _ = model.gather_field(state.u)
+            shown.append((state.p, x, np.exp(u) if model.unknown == "log" else u - 1.0))  # zeta - 1, exact
+    if series is not None:
+        series.close()
+    return shown, None if series is None else clock
+
+
+def _resolution(params, domain, f_start: float, f_stop: float) -> dict:
+    """The shortest wavelength that turns unstable between f_start and f_stop, 2 pi/k_max with
+    k_max^2 = max(-dPhi/dzeta / F) (the dispersion relation), and how many cells resolve it."""
+    from forms.spatial import marginal_k2
+
+    f = np.linspace(min(f_start, f_stop), max(f_start, f_stop), 200)
+    k2 = marginal_k2(params, f)
+    i = int(np.argmax(k2))
+    k_max = math.sqrt(max(float(k2[i]), (math.pi / domain.length) ** 2))
+    h = domain.length / domain.cells / domain.degree
+    return {"k_max": k_max, "f": float(f[i]), "cells_per_wavelength": 2 * math.pi / (k_max * h)}
+
+
+def describe(domain: Domain) -> str:
+    """The domain in words: 'interval of length 50', 'rectangle 20 x 12', 'half-disk of diameter 20'."""
+    if domain.shape == "interval":
+        return f"interval of length {domain.length:g}"
+    if domain.shape == "rectangle":
+        return f"rectangle {domain.length:g} x {domain.rect_width:g}"
+    return f"{domain.shape} of diameter {domain.length:g}"
+
+
+def to_json(result: BranchesResult, preset: str | None = None) -> dict:
+    """The `granular-bif branches` JSON of a result: homogeneous, bifurcations (the homogeneous
+    branch's branch points, then the switched branches' folds as kind `fold`), branches, binodal,
+    domain, neumann_modes, resolution, stop_reason, counts, timing, preset, params, stream, fields."""
+    h = result.homogeneous
+    domain = result.domain
+    return {
+        "homogeneous": {"f": [p.f for p in h], "p": [p.p for p in h], "n_unstable": [p.n_unstable for p in h],
+                        "count": [p.stability["count"] for p in h], "eigenvalues": [list(p.eigenvalues) for p in h],
+                        "newton_iterations": [p.newton_iterations for p in h]},
+        "bifurcations": [*(bp.as_dict() for bp in result.branch_points), *(fold.as_dict() for fold in result.folds)],
+        "branches": [b.record for b in result.switched],
+        "binodal": result.binodal,
+        "domain": {"dim": domain.dim, "shape": domain.shape, "length": domain.length,
+                   "width": domain.rect_width if domain.shape == "rectangle" else None, "cells": domain.cells,
+                   "degree": domain.degree, "unknowns": result.unknowns, "ranks": result.ranks},
+        "neumann_modes": [{"k": k, "multiplicity": mult, "mode": label} for k, mult, label in domain.neumann_modes(6)],
+        "resolution": result.resolution, "stop_reason": result.stop_reason, "counts": result.counts,
+        "timing": result.timing, "preset": preset, "params": result.params.as_dict(),
+        "stream": None if result.out is None else str(result.out / STREAM),
+        "fields": result.fields,
+    }
