@@ -103,6 +103,7 @@ class HomogeneousPoint:
     eigenvalues: tuple[float, ...]  # real parts of the eigenvalues nearest zero (> 0: growing)
     newton_iterations: int
     stability: dict  # the stability record of the point (n_unstable, count, eigenvalues_re, ...)
+    observables: dict  # eps_min, eps_max: the smallest and largest zeta - 1 on the mesh
 
 
 @dataclass
@@ -260,7 +261,8 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
                           stream=None if out is None else out / STREAM, on_point=accepted, keep_event_states=True,
                           checkpoint=checkpoint)
     homogeneous = [HomogeneousPoint(p.parameters["f"], p.functionals["p"], p.stability["n_unstable"],
-                                    tuple(p.stability["eigenvalues_re"]), p.newton_iterations, p.stability)
+                                    tuple(p.stability["eigenvalues_re"]), p.newton_iterations, p.stability,
+                                    p.observables)
                    for p in branch.points]
     neumann = domain.neumann_modes(max(8, 2 * len(branch.branch_points)))
     points = [_branch_point(model, index, bp, neumann) for index, bp in enumerate(branch.branch_points)]
@@ -425,6 +427,7 @@ def _record(phase, at: int) -> dict:
     record["from_branch_point"] = at
     record["timing"] = _split(phase.branch.seconds)
     record["newton_iterations"] = sum(accepted.newton_iterations for accepted in phase.branch.points)
+    record["counts"] = dict(phase.branch.counts)
     return record
 
 

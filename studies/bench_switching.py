@@ -2,7 +2,8 @@
 
 Run: fig3, Gamma = 0.9, L = 100, 400 P1 cells. The homogeneous branch from f = 0.5 to 0.95 with
 its branch points, then both switched branches of the first one to f = 0.97, stability at every
-point (`forms.phase_separated.follow`). A warm-up run compiles the forms (JIT cache); the
+point: `forms.branches.branches`, the run of `granular-bif branches` (its continuation step and
+eigenvalue window). A warm-up run compiles the forms (JIT cache); the
 figures are medians over `--repeats` runs: seconds for the homogeneous and the switched
 branches, split into assembly, factorisation, linear solves, eigen-solves (with their assembly)
 and the rest (Python), and the numbers of steps and Newton iterations.
@@ -14,47 +15,32 @@ Prints one JSON object.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
 from bifurcation import io
-from bifurcation.continuation import ContinuationSettings, continuation
-from bifurcation.eigen import StabilitySolver
-from forms import phase_separated as ps
+from forms.branches import BranchesSettings, branches
 from forms.parameters import preset
-from forms.spatial import Domain, spatial_model
+from forms.spatial import Domain
 from studies.pde_vs_area_rule import one_length
 
-
-def _split(branch) -> dict:
-    s = branch.seconds
-    eigen = s.get("eigen_eigen", 0.0) + s.get("eigen_assemble", 0.0)
-    inside = s["assemble"] + s["factor"] + s["solve"] + eigen
-    # the eigen-solves run inside the continuation loop, so their time is part of its total
-    return {"assembly": s["assemble"], "factorisation": s["factor"], "solves": s["solve"], "eigen": eigen,
-            "python": s["total"] - inside, "total": s["total"]}
+# the continuation's seconds by what they were spent on (`forms.branches` splits them so)
+SPLIT = ("assembly_s", "factorisation_s", "solves_s", "eigen_s", "python_s", "continuation_s")
 
 
 def full_run() -> dict:
-    model = spatial_model(preset("fig3"), Domain(1, "interval", 100.0, None, 400, 1), 0.5)
-    stability = StabilitySolver(model.problem, ps.STABILITY)
-    started = time.perf_counter()
-    homogeneous = continuation(model.problem, "f", (0.5, 0.95), ContinuationSettings(step=0.05, max_step=0.05),
-                               stability=stability, keep_event_states=True)
-    middle = time.perf_counter()
-    branches = ps.follow(model, homogeneous.branch_points[0], (0.5, 0.97))
-    finished = time.perf_counter()
-    stability.destroy()
+    result = branches(preset("fig3"), Domain(1, "interval", 100.0, None, 400, 1),
+                      BranchesSettings(f_start=0.5, f_stop=0.95, switch_stop=0.97))
+    timing = result.timing
     return {
-        "seconds": finished - started,
-        "homogeneous": {"seconds": middle - started, "points": len(homogeneous.points),
-                        "branch_points": len(homogeneous.branch_points), "split": _split(homogeneous),
-                        "newton_iterations": sum(p.newton_iterations for p in homogeneous.points)},
-        "switched": [{"points": len(b.rows), "newton_iterations": sum(p.newton_iterations for p in b.branch.points),
-                      "eigen_solves": b.branch.counts.get("eigen_solves", 0), "split": _split(b.branch),
-                      "folds": b.folds} for b in branches],
-        "switched_seconds": finished - middle,
+        "seconds": timing["total_s"],
+        "homogeneous": {"seconds": timing["setup_s"] + timing["continuation_s"], "points": len(result.homogeneous),
+                        "branch_points": len(result.branch_points), "split": {key: timing[key] for key in SPLIT},
+                        "newton_iterations": sum(p.newton_iterations for p in result.homogeneous)},
+        "switched": [{"points": len(b.record["f"]), "newton_iterations": b.record["newton_iterations"],
+                      "eigen_solves": b.record["counts"].get("eigen_solves", 0),
+                      "split": b.record["timing"], "folds": b.record["folds"]} for b in result.followed],
+        "switched_seconds": timing["switched_branches_s"],
     }
 
 

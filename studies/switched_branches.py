@@ -2,9 +2,10 @@
 
 fig3, Gamma = 0.9, L = 100, 400 P1 cells: the homogeneous branch from f = 0.5 to 0.95 with its
 branch points, then both switched branches of the first one (the cluster at either wall) to
-f = 0.97 with the stability count at every point (`forms.phase_separated.follow`). JSON: per
-branch the points (f, p, eps_min, f_gas, n_unstable), the switch (amplitude, departure, the
-direction it leaves in), folds and changes of the unstable count. Plot: p against f, stable
+f = 0.97 with the stability count at every point (`forms.branches.branches`, the library call
+behind `granular-bif branches`). JSON: per branch the points (f, p, eps_min, f_gas, n_unstable),
+the switch (amplitude, departure, the direction it leaves in), folds and changes of the unstable
+count. Plot: p against f, stable
 solid and unstable dashed, folds and branch points marked, the area rule's P* as reference;
 and eps_min against f (the cluster's core approaching close packing).
 """
@@ -14,32 +15,32 @@ import sys
 
 import numpy as np
 
-from bifurcation.continuation import ContinuationSettings, continuation
-from bifurcation.eigen import StabilitySolver
-from forms import phase_separated as ps
-from forms.area_rule import binodal
+from forms.branches import BranchesSettings, branches
 from forms.parameters import preset
-from forms.spatial import Domain, spatial_model
+from forms.spatial import Domain
 from studies._common import run_study
 
 GAMMA = 0.9
 
 
 def compute(points: int) -> dict:
-    params = preset("fig3")
-    model = spatial_model(params, Domain(1, "interval", 100.0, None, points, 1), 0.5, GAMMA)
-    stability = StabilitySolver(model.problem, ps.STABILITY)
-    homogeneous = continuation(model.problem, "f", (0.5, 0.95), ContinuationSettings(step=0.05, max_step=0.05),
-                               stability=stability, keep_event_states=True)
-    stability.destroy()
-    branches = ps.follow(model, homogeneous.branch_points[0], (0.5, 0.97))
-    star = binodal(params, GAMMA)
-    return {"gamma": GAMMA, "length": 100.0, "cells": points, "P_star": float(star.P[0]),
-            "f_gas_star": float(star.f_gas[0]),
-            "homogeneous": {"points": ps.rows(homogeneous),
-                            "branch_points": [{"f": bp.value, "p": bp.record["functionals"]["p"], "kind": bp.kind,
-                                               "multiplicity": bp.multiplicity} for bp in homogeneous.branch_points]},
-            "switched": [b.as_record() for b in branches]}
+    result = branches(preset("fig3", gamma=GAMMA), Domain(1, "interval", 100.0, None, points, 1),
+                      BranchesSettings(f_start=0.5, f_stop=0.95, switch_stop=0.97))
+    # the homogeneous state is uniform: its gas plateau 1/(1 + eps_max) is f itself
+    rows = [{"f": p.f, "p": p.p, "eps_min": p.observables["eps_min"], "f_gas": 1.0 / (1.0 + p.observables["eps_max"]),
+             "n_unstable": p.n_unstable} for p in result.homogeneous]
+    keys = ("f", "p", "eps_min", "f_gas", "n_unstable")
+    switched = []
+    for b in result.followed:
+        record = {key: value for key, value in b.record.items() if key not in keys}
+        record["points"] = [dict(zip(keys, values)) for values in zip(*(b.record[key] for key in keys))]
+        switched.append(record)
+    return {"gamma": GAMMA, "length": 100.0, "cells": points, "P_star": result.binodal["P"],
+            "f_gas_star": result.binodal["f_gas"],
+            "homogeneous": {"points": rows,
+                            "branch_points": [{"f": bp.f, "p": bp.p, "kind": bp.kind, "multiplicity": bp.multiplicity}
+                                              for bp in result.branch_points]},
+            "switched": switched}
 
 
 def _stability_lines(ax, rows, color, label):
