@@ -13,6 +13,8 @@ from forms.commands.granular import add_model_options, model_from_args
 
 __all__ = ["COMMANDS"]
 
+DEFAULTS = BranchesSettings()
+
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("domain and discretisation")
@@ -29,13 +31,16 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="cells along the length (the disk: cell size L/N; default 4 per diameter in 1D, 2 in 2D)")
     group.add_argument("--degree", type=int, choices=(1, 2), default=1, help="Lagrange degree (default 1)")
     group = parser.add_argument_group("continuation")
-    group.add_argument("--f-start", type=number("0 < f < 1"), default=0.5, metavar="F", help="first f (default 0.5)")
-    group.add_argument("--f-stop", type=number("0 < f < 1"), default=0.95, metavar="F", help="last f (default 0.95)")
-    group.add_argument("--step", type=number("1e-6 <= step <= 0.2"), default=0.05, metavar="H",
-                       help="largest arclength step (default 0.05)")
-    group.add_argument("--max-steps", type=count(1), default=1000, metavar="N", help="at most N steps (default 1000)")
-    group.add_argument("--nev", type=count(1), default=6, metavar="K",
-                       help="eigenvalues computed nearest zero at every point (default 6)")
+    group.add_argument("--f-start", type=number("0 < f < 1"), default=DEFAULTS.f_start, metavar="F",
+                       help=f"first f (default {DEFAULTS.f_start:g})")
+    group.add_argument("--f-stop", type=number("0 < f < 1"), default=DEFAULTS.f_stop, metavar="F",
+                       help=f"last f (default {DEFAULTS.f_stop:g})")
+    group.add_argument("--step", type=number("1e-6 <= step <= 0.2"), default=DEFAULTS.step, metavar="H",
+                       help=f"largest arclength step (default {DEFAULTS.step:g})")
+    group.add_argument("--max-steps", type=count(1), default=DEFAULTS.max_steps, metavar="N",
+                       help=f"at most N steps (default {DEFAULTS.max_steps})")
+    group.add_argument("--nev", type=count(1), default=DEFAULTS.nev, metavar="K",
+                       help=f"eigenvalues computed nearest zero at every point (default {DEFAULTS.nev})")
     group = parser.add_argument_group("phase-separated branches")
     group.add_argument("--no-switch", action="store_true",
                        help="stop after the homogeneous branch (default: switch at its first branch point)")
@@ -43,8 +48,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="switch at these branch points of the homogeneous branch, counted from 0 in the "
                             "order they are found, or at all (default: the first; on the disk the first "
                             "axisymmetric one)")
-    group.add_argument("--switch-stop", type=number("0 < f < 1"), default=0.97, metavar="F",
-                       help="the switched branches are followed in f up to F (default 0.97)")
+    group.add_argument("--switch-stop", type=number("0 < f < 1"), default=DEFAULTS.switch_stop, metavar="F",
+                       help=f"the switched branches are followed in f up to F (default {DEFAULTS.switch_stop:g})")
     group.add_argument("--switch-low", type=number("0 < f < 1"), default=None, metavar="F",
                        help="and down to F (default --f-start): a subcritical branch leaves backwards and "
                             "turns at a fold that can lie far below its branch point")

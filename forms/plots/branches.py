@@ -66,8 +66,18 @@ def _mirror(a: dict, b: dict, span: tuple[float, float]) -> bool:
         return False
     pa = np.column_stack([np.asarray(a["f"]) / span[0], np.asarray(a["p"]) / span[1]])
     pb = np.column_stack([np.asarray(b["f"]) / span[0], np.asarray(b["p"]) / span[1]])
-    distance = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)
-    return bool(distance.min(axis=1).max() <= SAME_CURVE and distance.min(axis=0).max() <= SAME_CURVE)
+    return _off_curve(pa, pb) <= SAME_CURVE and _off_curve(pb, pa) <= SAME_CURVE
+
+
+def _off_curve(points: np.ndarray, curve: np.ndarray) -> float:
+    """The largest distance of `points` from the polyline `curve` (the halves' steps need not match)."""
+    if len(curve) == 1:
+        return float(np.linalg.norm(points - curve[0], axis=1).max())
+    start, d = curve[:-1], np.diff(curve, axis=0)
+    length2 = np.maximum((d * d).sum(axis=1), 1e-300)
+    t = np.clip(((points[:, None, :] - start[None]) * d[None]).sum(axis=2) / length2, 0.0, 1.0)
+    nearest = start[None] + t[..., None] * d[None]
+    return float(np.linalg.norm(nearest - points[:, None, :], axis=2).min(axis=1).max())
 
 
 def _label(result: BranchesResult, group: list[int]) -> str:
@@ -252,4 +262,5 @@ def _profile_maps(figure, top, bottom, branch: SwitchedBranchResult, title: str,
             axes.set_aspect("equal")
             axes.set_title(f"f = {f:.4f}", fontsize=8)
         if column == 0:
+            upper.set_title("")
             upper.set_title(f"{title}\nf = {f:.4f}", fontsize=7, loc="left")
