@@ -179,7 +179,7 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
     from bifurcation.continuation import point_record
 
     record = point_record(system, state)
-    record["parameter_error"] = error
+    record["parameter_error"] = error if math.isfinite(error) else None  # None: too few points to estimate it
     point = BranchPoint(kind, index, system.parameter, state.p, record, multiplicity, stability.eigenvalues,
                         coefficient, before.n_unstable, after.n_unstable, iterations, critical,
                         state if keep else None, t.copy() if keep else None)

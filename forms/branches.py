@@ -119,7 +119,7 @@ class HomogeneousBranchPoint:
     k: float  # wavenumber of the first critical mode, from its Rayleigh quotient
     k_modes: list[float]
     multiplicity: int
-    parameter_error: float
+    parameter_error: float | None  # None where too few located points estimate it
     quadratic_coefficient: float
     n_unstable_before: int
     n_unstable_after: int
@@ -217,6 +217,7 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
     comm = MPI.COMM_WORLD if comm is None else comm
     out = None if out is None else Path(out)
     started = time.perf_counter()
+    _check_resolution(params, domain, settings)
     try:
         model = spatial_model(params, domain, settings.f_start, comm=comm)
     except ParameterError as error:
@@ -226,11 +227,6 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
              describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, settings.f_start,
              settings.f_stop)
     resolution = _resolution(params, domain, settings.f_start, settings.f_stop)
-    if resolution["cells_per_wavelength"] < 10:
-        log.warning("the mesh is too coarse for the shortest unstable wavelength 2 pi/k_max = %.4g "
-                    "(k_max = %.4g, at f = %.4g): %.1f cells per wavelength, at least 10 are needed; "
-                    "raise --cells (or --degree)", 2 * math.pi / resolution["k_max"], resolution["k_max"],
-                    resolution["f"], resolution["cells_per_wavelength"])
     solver = StabilitySolver(problem, StabilitySettings(nev=settings.nev))
     # f is the time of the homogeneous series where it increases along the run; else the arclength
     clock = "f" if settings.direction > 0 else "arclength"
@@ -465,6 +461,38 @@ def _profiles(model, phase, out, index: int) -> tuple[list, str | None]:
     if series is not None:
         series.close()
     return shown, None if series is None else clock
+
+
+CELLS_PER_WAVELENGTH = 10  # fewer, and P1's k^2 of a mode is off by more than 3 % ((k h)^2/12)
+
+
+def _check_resolution(params, domain: Domain, settings: BranchesSettings) -> None:
+    """Stop before anything is computed where the homogeneous gas turns unstable, within the f range,
+    to wavelengths shorter than CELLS_PER_WAVELENGTH cells: branch points found there would be the
+    mesh's, not the model's (near Gamma_1 the unstable band reaches wavelengths of a hundredth of a
+    particle diameter). ConvergenceError naming the f up to which the mesh resolves the run."""
+    from scipy.optimize import brentq
+
+    from forms.spatial import marginal_k2
+
+    h = domain.length / domain.cells / domain.degree
+    k_resolved = 2 * math.pi / (CELLS_PER_WAVELENGTH * h)
+    f = np.linspace(settings.f_start, settings.f_stop, 2000)
+    excess = np.asarray(marginal_k2(params, f), dtype=float) - k_resolved**2
+    beyond = np.flatnonzero(excess > 0)
+    if not beyond.size:
+        return
+    first = int(beyond[0])
+    limit = settings.f_start if first == 0 else brentq(
+        lambda x: float(marginal_k2(params, np.array([x]))[0]) - k_resolved**2, f[first - 1], f[first], xtol=1e-12)
+    k_max = math.sqrt(float(np.max(marginal_k2(params, f))))
+    cells = math.ceil(CELLS_PER_WAVELENGTH * k_max * domain.length / (2 * math.pi * domain.degree))
+    where = (f"already at --f-start {settings.f_start:g}" if first == 0
+             else f"beyond f = {limit:.10g} (stop there with --f-stop {limit:.10g})")
+    raise ConvergenceError(
+        f"--cells {domain.cells} (P{domain.degree}) resolves unstable wavelengths down to {2 * math.pi / k_resolved:.4g} "
+        f"({CELLS_PER_WAVELENGTH} cells each); at Gamma = {params.gamma:g} the homogeneous gas turns unstable to shorter "
+        f"ones {where}, down to {2 * math.pi / k_max:.4g} by f = {settings.f_stop:g}, which needs --cells {cells}")
 
 
 def _resolution(params, domain, f_start: float, f_stop: float) -> dict:

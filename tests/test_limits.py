@@ -57,3 +57,34 @@ def test_running_out_of_memory_exits_1_with_one_line(monkeypatch, capsys):
     assert captured.out == ""
     (line,) = captured.err.strip().splitlines()
     assert "out of memory" in line and "--cells" in line
+
+
+def _branches(*args):
+    return subprocess.run([str(Path(sys.executable).parent / "granular-bif"), "branches", *args],
+                          capture_output=True, text=True, env=run_env(), timeout=120)
+
+
+def test_a_gamma_whose_unstable_band_the_mesh_cannot_resolve_stops_in_one_line():
+    # next to Gamma_1 = 0.6 the gas is unstable down to wavelengths of 0.01 particle diameters
+    run = _branches("--gamma", "0.601", "--no-switch")
+    assert run.returncode == 3
+    (line,) = run.stderr.strip().splitlines()
+    assert "already at --f-start 0.5" in line and "needs --cells" in line and "nan" not in line.lower()
+
+
+def test_the_stated_limit_is_where_the_run_can_go():
+    # one cell per diameter resolves wavelengths down to 10: at Gamma = 0.7 the band passes that
+    # within the range; the run up to the stated limit is accepted
+    run = _branches("--gamma", "0.7", "--cells", "100", "--no-switch", "--f-stop", "0.95")
+    assert run.returncode == 3
+    (line,) = run.stderr.strip().splitlines()
+    limit = float(line.split("--f-stop ")[1].split(")")[0])
+    assert 0.5 < limit < 0.95
+    from forms.parameters import preset
+    from forms.spatial import marginal_k2
+
+    assert float(marginal_k2(preset("fig3", gamma=0.7), [limit])[0]) == pytest.approx((2 * 3.141592653589793 / 10) ** 2,
+                                                                                       rel=1e-6)
+    below = _branches("--gamma", "0.7", "--cells", "100", "--no-switch", "--f-stop", f"{limit - 1e-6:.8f}",
+                      "--max-steps", "2", "--json")
+    assert below.returncode == 0, below.stderr

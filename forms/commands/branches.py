@@ -104,14 +104,15 @@ def _run(args: argparse.Namespace) -> Report:
 
 def _summary(result) -> str:
     h, domain = result.homogeneous, result.domain
-    lines = [f"homogeneous branch on a {describe(domain)} ({domain.cells} cells, P{domain.degree}, "
+    lines = [f"homogeneous branch on the {describe(domain)} ({domain.cells} cells, P{domain.degree}, "
              f"{result.unknowns} unknowns): {len(h)} points from f = {h[0].f:.12g} to {h[-1].f:.12g} "
              f"({result.stop_reason}), {result.timing['total_s']:.2f} s"]
     if not result.branch_points:
         lines.append("  no eigenvalue crosses zero: the homogeneous state keeps its stability")
     for b in result.branch_points:
         analytic = "" if b.f_analytic is None else f"; dispersion relation: {b.f_analytic:.12g}"
-        lines.append(f"  {b.kind} at f = {b.f:.12g} (+- {b.parameter_error:.1e}{analytic}), p = {b.p:.10g}, "
+        error = "?" if b.parameter_error is None else f"{b.parameter_error:.1e}"
+        lines.append(f"  {b.kind} at f = {b.f:.12g} (+- {error}{analytic}), p = {b.p:.10g}, "
                      f"mode {b.mode} (k = {b.k:.6g}), multiplicity {b.multiplicity}, "
                      f"unstable {b.n_unstable_before} -> {b.n_unstable_after}")
     for fold in result.folds:
