@@ -66,6 +66,19 @@ def _exp(*values):
     return sys.modules["ufl"].exp if _is_ufl(values) else numpy.exp
 
 
+def _theta_over_sqrt_eps(eps, delta):
+    """theta / sqrt(1 + eps) = (eps/(1 + eps))^(delta - 1/2) / sqrt(1 + eps), as that times 1/sqrt(eps).
+
+    In UFL as exp((delta - 1/2) ln(eps/(1 + eps))): a compiled pow with a run-time exponent costs
+    as much as four exp, and its derivative is a second pow, where exp's derivative is the exp
+    itself. The relative error stays ~1e-16 |(delta - 1/2) ln(eps)| (3e-14 at eps = 1e-300).
+    """
+    if _is_ufl((eps, delta)):
+        ufl = sys.modules["ufl"]
+        return ufl.exp((delta - 0.5) * ufl.ln(eps / (1 + eps))) / ufl.sqrt(1 + eps)
+    return (eps / (1 + eps)) ** (delta - 0.5) / (1 + eps) ** 0.5
+
+
 def _expm1(*values):
     # UFL has no expm1; there the plain form is the best on offer
     return (lambda x: sys.modules["ufl"].exp(x) - 1) if _is_ufl(values) else numpy.expm1
@@ -190,7 +203,7 @@ def _vertical_balance(eps, P, k: Coefficients, kin: _Kinetics, excess_fraction=N
     heat_rates_at_ratio), it is used instead of that subtraction.
     theta sqrt(T)/lambda is assembled as eps^(delta - 1/2) so that neither theta nor 1/lambda is formed alone.
     """
-    theta_over_sqrt_eps = (eps / (1 + eps)) ** (k.delta - 0.5) / (1 + eps) ** 0.5
+    theta_over_sqrt_eps = _theta_over_sqrt_eps(eps, k.delta)
     a = k.c * theta_over_sqrt_eps * kin.sqrt_T_over_lambda_sqrt_eps
     q = k.bbar * k.sqrt_Eg + k.c * kin.T_over_lambda * kin.sqrt_T
     root = _sqrt(a, q)(k.bbar**2 + 4 * a * q)
