@@ -46,12 +46,16 @@ from forms import closures as cl
 from forms.homogeneous import homogeneous_state
 from forms.parameters import ModelParameters
 
-__all__ = ["Domain", "SpatialModel", "spatial_model", "dispersion", "marginal_k2", "finite_size_spinodal",
-           "mode_wavenumber", "UNKNOWNS", "MASSES"]
+__all__ = ["Domain", "SpatialModel", "spatial_model", "default_quadrature_degree", "dispersion", "marginal_k2",
+           "finite_size_spinodal", "mode_wavenumber", "UNKNOWNS", "MASSES", "COMPILE_OPTIONS"]
 
 UNKNOWNS = ("log", "zeta")
 MASSES = ("thermal", "l2")
 SHAPES = {1: ("interval",), 2: ("rectangle", "disk", "half-disk", "quarter-disk")}
+# -O3 and no errno from libm (sqrt becomes one instruction, exp and log pure calls that can be
+# shared): 10% off the kernels, with the same numbers as -O2. Nothing that changes rounding
+# (-ffast-math, or -march=native's fused multiply-adds): eps spans 1e-300 to 1e4.
+COMPILE_OPTIONS = {"jit_options": {"cffi_extra_compile_args": ["-O3", "-fno-math-errno", "-g0"]}}
 DISK_FRACTIONS = {"disk": 1, "half-disk": 2, "quarter-disk": 4}  # the part of the disk each shape holds
 
 
@@ -237,19 +241,33 @@ def _coefficients(params: ModelParameters, mesh, gamma_c) -> cl.Coefficients:
         delta=delta0 / gamma_c**2, sqrt_Eg=ufl.sqrt(energy))
 
 
+def default_quadrature_degree(degree: int, geometry_degree: int = 1) -> int:
+    """The rule of the spatial forms for Lagrange `degree` p on cells of `geometry_degree` g:
+    2p + 2(g - 1), exact for a homogeneous state's mass (a curved triangle's Jacobian determinant
+    adds degree 2(g - 1)) and, on straight cells, its Jacobian. Phase-separated states have no
+    polynomial integrands; there the rule's share of the error in P is below 1% of the element's
+    h^2p (tests/test_quadrature.py), with half the points of 2p + 2 on triangles."""
+    return 2 * degree + 2 * (geometry_degree - 1)
+
+
 def spatial_model(params: ModelParameters, domain: Domain, f: float, gamma: float | None = None, *,
-                  unknown: str = "log", mass: str = "thermal", scaled_rows: bool = True, comm=None) -> SpatialModel:
+                  unknown: str = "log", mass: str = "thermal", scaled_rows: bool = True,
+                  quadrature_degree: int | None = None, comm=None) -> SpatialModel:
     """The spatial problem at (f, gamma), loaded with the homogeneous state there.
 
     Parameters `f` and `gamma`; scalar unknown `lnP` with the mass constraint
     mean(eps/(1 + eps))/(1 - f) - 1 = 0 (that is mean(1/zeta) = f, written relative to 1 - f so
     that it keeps its digits as f -> 1). Functionals: `p` (the pressure) and `filling`
     (mean(1/zeta)). Observables: eps_min, eps_max (over the dofs).
+
+    `quadrature_degree` (default `default_quadrature_degree`) is the rule of every form.
     """
     if unknown not in UNKNOWNS:
         raise InputError(f"unknown must be one of {UNKNOWNS}, got {unknown!r}")
     if mass not in MASSES:
         raise InputError(f"mass must be one of {MASSES}, got {mass!r}")
+    if quadrature_degree is not None and not (isinstance(quadrature_degree, int) and 1 <= quadrature_degree <= 30):
+        raise InputError(f"quadrature_degree {quadrature_degree!r} is outside the allowed range: an integer, 1 to 30")
     if comm is None:
         from mpi4py import MPI
 
@@ -262,22 +280,30 @@ def spatial_model(params: ModelParameters, domain: Domain, f: float, gamma: floa
     constant = lambda value: fem.Constant(mesh, PETSc.ScalarType(value))
     f_c, gamma_c, lnP = constant(f), constant(gamma), constant(0.0)
     k = _coefficients(params, mesh, gamma_c)
-    # Non-polynomial integrands: a fixed rule, exact for the polynomial part of a homogeneous
-    # state's Jacobian and mass (degree 2p), two orders more for the rest.
-    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 2 * domain.degree + 2})
+    if quadrature_degree is None:
+        quadrature_degree = default_quadrature_degree(domain.degree, _compat.geometry_degree(mesh))
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": quadrature_degree})
     area = constant(domain.measure)
     if unknown == "log":
         eps = ufl.exp(field)
         d_zeta = eps  # dzeta/du
-        weight = ufl.exp(-field / 2) * ufl.sqrt(1 + eps) if scaled_rows else 1.0
+        d_log_weight = -1 / (2 * (1 + eps))  # d ln(w)/du
     else:
         eps = field - 1
         d_zeta = 1.0
-        weight = ufl.sqrt((1 + eps) / eps) if scaled_rows else 1.0
+        d_log_weight = -1 / (2 * eps * (1 + eps))
     P = ufl.exp(lnP)
     grad_zeta = d_zeta * ufl.grad(field)
+    if scaled_rows:
+        # w = sqrt(1 + eps)/sqrt(eps) from the square roots the closures take anyway, and
+        # grad(w v) = w (grad v + v dln(w)/du grad u) written out: UFL would expand grad(w) into
+        # the derivative of every factor of w, and the Jacobian would differentiate that again.
+        weight = ufl.sqrt(1 + eps) / ufl.sqrt(eps)
+        grad_test = ufl.grad(v) + d_log_weight * v * ufl.grad(field)
+    else:
+        weight, grad_test = 1.0, ufl.grad(v)
     flux = cl.flux_coefficient(eps, P, k)
-    residual = (flux * ufl.inner(grad_zeta, ufl.grad(weight * v)) + cl.source(eps, P, k) * weight * v) * dx
+    residual = (flux * weight * ufl.inner(grad_zeta, grad_test) + cl.source(eps, P, k) * weight * v) * dx
     if mass == "thermal":
         inertia = cl.number_density(eps) * cl.temperature_slope(eps, P)
         mass_form = weight * inertia * d_zeta * trial * v * dx
@@ -287,7 +313,7 @@ def spatial_model(params: ModelParameters, domain: Domain, f: float, gamma: floa
     functionals = {"p": P / area * dx, "filling": 1 / (1 + eps) / area * dx}
     problem = BifurcationProblem(residual, field, {"f": f_c, "gamma": gamma_c}, scalars={"lnP": lnP},
                                  constraints=[constraint], functionals=functionals, mass=mass_form,
-                                 inner_product=trial * v / area * dx)
+                                 inner_product=trial * v / area * dx, compile_options=COMPILE_OPTIONS)
     model = SpatialModel(problem, domain, params, unknown, mass)
     problem.observables = lambda: _extremes(model)
     model.set_homogeneous(f, gamma)
