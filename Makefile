@@ -88,6 +88,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_phase_diagram
 	$(PYTHON) -m studies.bench_continuation
 	$(PYTHON) -m studies.bench_spatial
+	$(PYTHON) -m studies.bench_assembly
 	$(PYTHON) -m studies.bench_bordered
 	$(PYTHON) -m studies.bench_switching
 
