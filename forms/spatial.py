@@ -52,10 +52,11 @@ __all__ = ["Domain", "SpatialModel", "spatial_model", "default_quadrature_degree
 UNKNOWNS = ("log", "zeta")
 MASSES = ("thermal", "l2")
 SHAPES = {1: ("interval",), 2: ("rectangle", "disk", "half-disk", "quarter-disk")}
-# -O3 and no errno from libm (sqrt becomes one instruction, exp and log pure calls that can be
-# shared): 10% off the kernels, with the same numbers as -O2. Nothing that changes rounding
-# (-ffast-math, or -march=native's fused multiply-adds): eps spans 1e-300 to 1e4.
-COMPILE_OPTIONS = {"jit_options": {"cffi_extra_compile_args": ["-O3", "-fno-math-errno", "-g0"]}}
+# No errno from libm: sqrt becomes one instruction and exp, log pure calls. 3-8% off the kernels
+# (the larger share for F), with the same numbers to the bit; -O3 and -march=native add nothing
+# measurable. Nothing that changes rounding (-ffast-math, or the fused multiply-adds that
+# -march=native brings): eps spans 1e-300 to 1e4.
+COMPILE_OPTIONS = {"jit_options": {"cffi_extra_compile_args": ["-O2", "-fno-math-errno", "-g0"]}}
 DISK_FRACTIONS = {"disk": 1, "half-disk": 2, "quarter-disk": 4}  # the part of the disk each shape holds
 
 
