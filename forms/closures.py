@@ -67,11 +67,12 @@ def _exp(*values):
 
 
 def _theta_over_sqrt_eps(eps, delta):
-    """theta / sqrt(1 + eps) = (eps/(1 + eps))^(delta - 1/2) / sqrt(1 + eps), as that times 1/sqrt(eps).
+    """theta/sqrt(eps) = (eps/(1 + eps))^(delta - 1/2) / sqrt(1 + eps), without theta alone.
 
-    In UFL as exp((delta - 1/2) ln(eps/(1 + eps))): a compiled pow with a run-time exponent costs
-    as much as four exp, and its derivative is a second pow, where exp's derivative is the exp
-    itself. The relative error stays ~1e-16 |(delta - 1/2) ln(eps)| (3e-14 at eps = 1e-300).
+    In UFL the power is exp((delta - 1/2) ln(eps/(1 + eps))): in a compiled kernel a pow with a
+    run-time exponent costs three exp, and its derivative is a second pow, where exp's derivative
+    is the exp itself. Its relative error is ~1e-16 |(delta - 1/2) ln(eps)| (8e-15 at eps = 1e-30
+    for fig3 at Gamma = 0.9, against 2e-17 for pow).
     """
     if _is_ufl((eps, delta)):
         ufl = sys.modules["ufl"]
