@@ -12,7 +12,7 @@ insertion); the difference is the kernel, given per quadrature point. The kernel
 point is counted in its generated C: calls of exp, pow (other than integer powers, which the
 compiler multiplies out), sqrt, log and the divisions. The last
 table prices one call of each per quadrature point, from load vectors whose integrand is
-eight of them; with it, the calls alone of a kernel give a floor under F / load that no
+sixteen of them (divisions independent of each other, so their throughput, not their latency); with it, the calls alone of a kernel give a floor under F / load that no
 arrangement of the arithmetic around them can pass.
 """
 from __future__ import annotations
@@ -30,6 +30,7 @@ from forms.parameters import preset
 from forms.spatial import Domain, spatial_model
 
 _CALLS = ("exp", "pow", "sqrt", "log")
+_CALLS_PER_POINT = 16
 
 
 def _timed(run, repeats: int) -> dict:
@@ -144,15 +145,16 @@ def call_prices(cells: int, repeats: int) -> dict:
     dx = ufl.dx(domain=mesh, metadata=problem.residual.integrals()[0].metadata())
     w, v = problem.u, ufl.TestFunction(V)
     a = fem.Constant(mesh, 0.3)
-    # eight calls with distinct arguments, so that no two are one subexpression
+    # CALLS_PER_POINT calls with distinct arguments, so that no two are one subexpression
     terms = {"exp": lambda i: ufl.exp(w + i), "pow": lambda i: (2 + w * w + i) ** a,
              "sqrt": lambda i: ufl.sqrt(2 + w * w + i), "log": lambda i: ufl.ln(2 + w * w + i),
              "div": lambda i: 1 / (2 + w * w + i), "none": lambda i: (2 + w * w + i)}
-    forms = {name: (sum(term(i) for i in range(8)) * v * dx, 1) for name, term in terms.items()}
+    forms = {name: (sum(term(i) for i in range(_CALLS_PER_POINT)) * v * dx, 1) for name, term in terms.items()}
     times = _timings(forms, repeats, problem.compile_options)
     points = mesh.topology.index_map(mesh.topology.dim).size_local * len(_rule_weights(problem.residual, mesh))
-    base = times["none"]["median_ms"]
-    return {name: 1e6 * (times[name]["median_ms"] - base) / (8 * points) for name in terms if name != "none"}
+    # the fastest repeats: a difference of medians on a busy machine can come out negative
+    base = times["none"]["min_ms"]
+    return {name: 1e6 * (times[name]["min_ms"] - base) / (_CALLS_PER_POINT * points) for name in terms if name != "none"}
 
 
 def main(argv=None) -> None:
