@@ -6,7 +6,11 @@ rank 0 writes `checkpoint.json` (atomically too), which names the slot and holds
 else a restart needs: the scalar unknowns, the parameter, the tangent's scalar parts, the next
 step, the test-function values and the branch found so far. The two slots alternate, so a kill
 while the new slot is written leaves the manifest pointing at the previous, complete one: the
-last checkpoint is always whole, and nothing written before the kill is lost.
+last checkpoint is always whole, and nothing written before the kill is lost. Each branch point
+found on the way gets its own `rank<r>-bp<i>.npy`, written once (its state, the tangent there
+and its critical modes: what switching at it needs), so that a run resumed after any number of
+branch points can still switch at each. A branch switched at one of them checkpoints into a
+folder of its own below (`Checkpoint.child`) and resumes from its own last point.
 
 Field dofs are stored in each rank's own numbering, which depends on the partition: a run
 resumes on the number of ranks that wrote it (anything else is refused with a clear error).
@@ -54,31 +58,39 @@ class Checkpoint:
         self.comm.barrier()
         io.write_atomic(self.folder / f"rank{self.comm.rank}-{slot}.npy", lambda path: _save_npy(path, fields))
         self.comm.barrier()
-        first = self._save_first_branch_point(branch)
+        kept = self._save_branch_points(branch)
         if self.comm.rank == 0:
             data = {"step": self.step, "slot": slot, "ranks": self.comm.size, "signature": self.signature,
                     "x": {"s": x.s, "p": x.p}, "t": {"s": t.s, "p": t.p}, "h": h,
                     "values": list(values), "scale": list(scale), "branch": _branch_record(branch),
-                    "first_branch_point": first}
+                    "branch_point_states": kept}
             io.write_json(self.manifest, data)
         self.comm.barrier()
 
-    def _save_first_branch_point(self, branch) -> dict | None:
-        """The first branch point's state, tangent and critical modes (what switching starts from),
-        written once, when it is found; returns their scalar parts for the manifest."""
-        points = branch.branch_points
-        if not points or points[0].state is None:
-            return None
-        point = points[0]
-        vectors = [point.state.u, point.tangent.u, *(mode.u for mode in point.modes)]
-        if not getattr(self, "_first_saved", False):
+    def _save_branch_points(self, branch) -> list[dict]:
+        """Each branch point's state, tangent and critical modes (what switching there needs), written
+        once, when it is found, to its own file; returns their scalar parts for the manifest."""
+        kept = getattr(self, "_kept", None)
+        if kept is None:
+            kept = self._kept = []
+        for index in range(len(kept), len(branch.branch_points)):
+            point = branch.branch_points[index]
+            if point.state is None:
+                break
+            vectors = [point.state.u, point.tangent.u, *(mode.u for mode in point.modes)]
             owned = point.state.u.getLocalSize()
             fields = np.stack([vec.getArray(readonly=True)[:owned] for vec in vectors])
-            io.write_atomic(self.folder / f"rank{self.comm.rank}-bp0.npy", lambda path: _save_npy(path, fields))
-            self.comm.barrier()
-            self._first_saved = True
-        return {"state": {"s": point.state.s, "p": point.state.p}, "tangent": {"s": point.tangent.s, "p": point.tangent.p},
-                "modes": [{"value": [mode.value.real, mode.value.imag], "s": mode.s} for mode in point.modes]}
+            io.write_atomic(self.folder / f"rank{self.comm.rank}-bp{index}.npy", lambda path: _save_npy(path, fields))
+            kept.append({"state": {"s": point.state.s, "p": point.state.p},
+                         "tangent": {"s": point.tangent.s, "p": point.tangent.p},
+                         "modes": [{"value": [mode.value.real, mode.value.imag], "s": mode.s} for mode in point.modes]})
+        self.comm.barrier()
+        return kept
+
+    def child(self, name: str) -> "Checkpoint":
+        """The checkpoint of a run that depends on this one (a branch switched at one of its points),
+        in a folder of its own under this one, with the same signature."""
+        return Checkpoint(self.folder / name, self.comm, self.signature)
 
     def load(self, system):
         """(x, t, h, values, scale, branch record) from the folder; the states in `system`'s layout."""
@@ -104,20 +116,18 @@ class Checkpoint:
             states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
         self.step = data["step"]
         record = data["branch"]
-        record["first_branch_point"] = self._load_first_branch_point(system, data.get("first_branch_point"))
+        self._kept = list(data["branch_point_states"])
+        record["branch_point_states"] = [self._load_branch_point(system, index, scalars)
+                                         for index, scalars in enumerate(self._kept)]
         return states[0], states[1], data["h"], data["values"], data["scale"], record
 
-    def _load_first_branch_point(self, system, scalars: dict | None):
-        """(state, tangent, modes) of the first branch point, or None."""
+    def _load_branch_point(self, system, index: int, scalars: dict):
+        """(state, tangent, modes) of branch point `index`, in `system`'s layout."""
         from bifurcation.eigen import Mode
         from bifurcation.newton import State
 
-        if scalars is None:
-            return None
-        self._first_saved = True
-        fields = np.load(self.folder / f"rank{self.comm.rank}-bp0.npy")
         vectors = []
-        for row in fields:
+        for row in np.load(self.folder / f"rank{self.comm.rank}-bp{index}.npy"):
             u = system.zero_state().u
             _fill(u, row)
             vectors.append(u)
@@ -178,8 +188,9 @@ def for_command(out: Path | None, resume: Path | None, signature: dict) -> tuple
     if out is None:
         return None, None
     checkpoint = Checkpoint(Path(out) / "checkpoint", comm, signature)
-    if comm.rank == 0 and checkpoint.manifest.exists():
-        checkpoint.manifest.unlink()
+    if comm.rank == 0 and checkpoint.folder.exists():
+        for manifest in checkpoint.folder.rglob(MANIFEST):  # the switched branches' as well
+            manifest.unlink()
     comm.barrier()
     return Path(out), checkpoint
 

@@ -314,9 +314,8 @@ def _resume(system, branch, writer, checkpoint, stability):
     branch.points = [Point(**point) for point in record["points"]]
     branch.events = [Event(**event) for event in record["events"]]
     branch.branch_points = [BranchPoint.from_record(point) for point in record["branch_points"]]
-    if record["first_branch_point"] is not None:  # what switching there needs
-        first = branch.branch_points[0]
-        first.state, first.tangent, first.modes = record["first_branch_point"]
+    for point, kept in zip(branch.branch_points, record["branch_point_states"]):  # what switching there needs
+        point.state, point.tangent, point.modes = kept
     branch.stop_reason = "" if record["stop_reason"] == "max_steps" else record["stop_reason"]  # may go on now
     for point in branch.points:  # the stream restarts with exactly what the checkpoint holds
         writer.write({"type": "point", "continued": system.parameter, **asdict(point)})

@@ -206,12 +206,14 @@ def enter(system: LinearSystem, point, v: State, h: float, newton: dict) -> tupl
 def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSettings = ContinuationSettings(),
            switch_settings: SwitchSettings = SwitchSettings(), *, stability=None, events=(), stream=None,
            keep_event_states: bool = False, on_point=None, directions=None,
-           record_failures: bool = False) -> list[SwitchedBranch]:
+           record_failures: bool = False, checkpoints=None) -> list[SwitchedBranch]:
     """Every branch bifurcating at `point` along its kernel directions (both signs), each continued
     in the branch point's parameter within `bounds` with `settings` (stability, events, on_point
     as for `continuation`). `stream`, if given, is a format string with fields {mode} and {sign}
     naming each branch's JSON-lines file. `directions`: the indices of the kernel directions to
     follow (default all; where a symmetry makes some of them equivalent, one stands for all).
+    `checkpoints(direction, sign)`, if given, returns each branch's `checkpoint.Checkpoint` (or
+    None): a branch whose checkpoint exists resumes from its last point there.
 
     Raises ConvergenceError if some direction cannot be entered with any amplitude, or its
     continuation stops; with record_failures the failure is kept in that branch's `error` (with
@@ -261,8 +263,10 @@ def switch(problem, point, bounds: tuple[float, float], settings: ContinuationSe
                     h = attempts[-1].amplitude
                     name = None if stream is None else str(stream).format(mode=index, sign="plus" if sign > 0 else "minus")
                     try:
+                        checkpoint = None if checkpoints is None else checkpoints(index, sign)
                         branch = continuation(problem, parameter, bounds, settings, events, name, keep_event_states,
-                                              stability=stability, start=start, start_tangent=v, on_point=on_point)
+                                              stability=stability, start=start, start_tangent=v, on_point=on_point,
+                                              checkpoint=checkpoint)
                     except ConvergenceError as failure:
                         if not record_failures:
                             raise

@@ -267,7 +267,7 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
         series.close()
     solver.destroy()
     switched_started = time.perf_counter()
-    switched, folds = _switched_branches(settings, model, branch, points, out, fields)
+    switched, folds = _switched_branches(settings, model, branch, points, out, fields, checkpoint)
     switched_seconds = time.perf_counter() - switched_started
     for bp in branch.branch_points:
         bp.destroy()
@@ -363,8 +363,10 @@ def _chosen(settings: BranchesSettings, model, points: list[HomogeneousBranchPoi
 
 
 def _switched_branches(settings: BranchesSettings, model, branch, points: list[HomogeneousBranchPoint], out,
-                       fields: dict) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
-    """Switch at the chosen branch points and follow every new branch; their results and their folds."""
+                       fields: dict, checkpoint=None) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
+    """Switch at the chosen branch points and follow every new branch; their results and their folds.
+    With the homogeneous branch's `checkpoint`, each switched branch checkpoints below it (and
+    resumes from there)."""
     if not settings.switch or not points:
         return [], []
     from forms.phase_separated import follow
@@ -386,7 +388,9 @@ def _switched_branches(settings: BranchesSettings, model, branch, points: list[H
                  "(f from %g to %g)", at, point.kind, point.value, entry.mode, low, high)
         stream = None if out is None else str(out / f"switched_{at}_{{mode}}_{{sign}}.jsonl")
         try:
-            followed = follow(model, point, (low, high), keep_states=True, stream=stream)
+            checkpoints = None if checkpoint is None else (
+                lambda direction, sign, at=at: checkpoint.child(f"switched_{at}_{direction}_{'plus' if sign > 0 else 'minus'}"))
+            followed = follow(model, point, (low, high), keep_states=True, stream=stream, checkpoints=checkpoints)
         except ConvergenceError as error:
             # the homogeneous branch and its branch points stand; the failure is reported, not hidden
             log.warning("switching failed: %s", error)

@@ -114,10 +114,11 @@ def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stabili
 def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97),
            settings: ContinuationSettings = CONTINUATION, switch_settings: SwitchSettings = SWITCH,
            stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None,
-           directions=None) -> list[PhaseSeparatedBranch]:
+           directions=None, checkpoints=None) -> list[PhaseSeparatedBranch]:
     """Switch at `point` and continue every new branch in f within `bounds`, with its folds, and with
     stability: a given solver, True for a `ConfirmedStability` made here, False for none.
     `directions`: which kernel directions (`bifurcation.switching.kernel_directions`; default all).
+    `checkpoints(direction, sign)`: each branch's checkpoint, as for `bifurcation.switching.switch`.
 
     A branch that cannot be entered, or whose continuation stops, keeps its error (and the points
     before it) and the others are still followed. Raises ConvergenceError if a switched branch is
@@ -137,7 +138,8 @@ def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97)
             one = replace(switch_settings, signs=(sign,))
             try:
                 (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
-                                   stream=stream, on_point=on_point, directions=(index,), record_failures=True)
+                                   stream=stream, on_point=on_point, directions=(index,), record_failures=True,
+                                   checkpoints=checkpoints)
             finally:
                 if own:
                     solver.destroy()
