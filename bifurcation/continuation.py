@@ -22,6 +22,7 @@ import numpy as np
 from bifurcation import io
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.events import Event, TestFunction, functional_value, locate, tangent
+from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import LinearSystem, NewtonResult, State, correct
 from bifurcation.problem import BifurcationProblem
 
@@ -42,11 +43,15 @@ class ContinuationSettings:
                     next step grows); hard_iterations: at least this many, and the next shrinks
     max_steps       stop after this many accepted points (after the first)
     direction       +1 or -1: the initial sign of dp/ds
-    newton_max_iterations, newton_step_tolerance   corrector: stop when the weighted
-                    Newton step < tolerance (1 + |x|); fail after max iterations
+    newton_max_iterations, newton_step_tolerance, newton_residual_tolerance   corrector:
+                    converged when the weighted Newton step < step tolerance (1 + |x|) and the
+                    scaled residual (`newton.Assembler.scaled_residual`) < residual tolerance
+                    (default 1e-10; round-off leaves ~1e-15); fail after max iterations
     field_weight    weight of the (dof-averaged) field against scalars and parameter
     event_tolerance located events are accurate to this in the parameter
     prefix          PETSc options prefix of the corrector's KSP
+    linear_solver   how bordered systems are solved (`linear_solvers.LinearSolverSettings`:
+                    strategy "direct" by default, "bordering" or "krylov")
     """
 
     step: float = 0.05
@@ -63,11 +68,13 @@ class ContinuationSettings:
     field_weight: float = 1.0
     event_tolerance: float = 1e-10
     prefix: str = "bif_corrector_"
+    newton_residual_tolerance: float = 1e-10
+    linear_solver: LinearSolverSettings = LinearSolverSettings()
 
     def __post_init__(self):
         positive = {"step": self.step, "min_step": self.min_step, "max_step": self.max_step,
                     "newton_step_tolerance": self.newton_step_tolerance, "event_tolerance": self.event_tolerance,
-                    "field_weight": self.field_weight}
+                    "field_weight": self.field_weight, "newton_residual_tolerance": self.newton_residual_tolerance}
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"continuation setting {name} = {value!r} must be a positive number")
@@ -83,12 +90,15 @@ class ContinuationSettings:
 
     @property
     def newton(self) -> dict:
-        return {"max_iterations": self.newton_max_iterations, "step_tolerance": self.newton_step_tolerance}
+        return {"max_iterations": self.newton_max_iterations, "step_tolerance": self.newton_step_tolerance,
+                "residual_tolerance": self.newton_residual_tolerance}
 
 
 @dataclass
 class Point:
-    """An accepted point: all parameters, scalars and functionals there, and how it was found."""
+    """An accepted point: all parameters, scalars and functionals there, and how it was found
+    (newton_reason: "converged" or "stalled: ...", see `newton.correct`; newton_residual: the
+    scaled residual at the corrector's last iterate)."""
 
     index: int
     parameters: dict
@@ -100,6 +110,8 @@ class Point:
     seconds: float
     observables: dict = field(default_factory=dict)
     stability: dict | None = None
+    newton_reason: str = "converged"
+    newton_residual: float = float("nan")
 
 
 @dataclass
@@ -193,7 +205,7 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
     p0 = problem.get_parameter(parameter) if start is None else start.p
     if not lo <= p0 <= hi:
         raise InputError(f"start value {parameter} = {p0:g} outside the continuation range [{lo:g}, {hi:g}]")
-    system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight)
+    system = LinearSystem(problem, parameter, settings.prefix, settings.field_weight, settings.linear_solver)
     return drive(system, Branch(parameter), (lo, hi), settings, list(events), JsonLines(stream), keep_event_states,
                  stability=stability, start=start, start_tangent=start_tangent, on_point=on_point, checkpoint=checkpoint)
 
@@ -209,7 +221,8 @@ def drive(system, branch: Branch, bounds, settings, tests, writer: JsonLines, ke
         error.branch = branch  # the points computed before the stop stay usable
         raise
     finally:
-        branch.counts = dict(system.counts)
+        branch.counts = {**system.counts,
+                         "accepted_at_stall": sum(point.newton_reason != "converged" for point in branch.points)}
         branch.seconds = {**system.seconds, "total": time.perf_counter() - started}
         stability = options.get("stability")
         if stability is not None:
@@ -255,7 +268,7 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
                     f"continuation in {name} stopped at {name} = {x.p:.12g} after {len(branch.points)} points: "
                     f"step below min_step = {settings.min_step:g} ({result.reason})")
             continue
-        y, iterations, step = result.state, result.iterations, h
+        y, step = result.state, h
         leaving = not lo <= y.p <= hi
         if leaving:
             bound = hi if y.p > hi else lo
@@ -263,7 +276,7 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
             guess = x.copy().scale(1.0 - weight).axpy(weight, y)
             at_bound = _agreed(correct(system, guess, e_p, bound, **settings.newton))
             if at_bound.converged:
-                y, iterations = at_bound.state, at_bound.iterations
+                y, result = at_bound.state, at_bound
                 new_t = tangent(system, t)
                 step = float(np.sign(h)) * system.norm(guess.axpy(-1.0, x))  # arclength to the bound, nearly
             else:  # the branch turns before the bound: keep the point outside, refactorised there
@@ -289,15 +302,15 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
                           keep_event_states)
         system.load(y)
         seconds = time.perf_counter() - clock
-        _accept(system, branch, writer, y, new_t, iterations, step, seconds, new_spectrum, on_point)
+        _accept(system, branch, writer, y, new_t, result, step, seconds, new_spectrum, on_point)
         if hasattr(system, "accepted"):
             system.accepted()
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
         if leaving:
             branch.stop_reason = "parameter bound"
-        elif iterations <= settings.easy_iterations:
+        elif result.iterations <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
-        elif iterations >= settings.hard_iterations:
+        elif result.iterations >= settings.hard_iterations:
             h = max(h * settings.shrink, settings.min_step)
         if checkpoint is not None:
             checkpoint.save(x, t, h, values, scale, branch)
@@ -346,7 +359,7 @@ def _first_point(system, branch, writer, settings, tests, stability, start, star
     values = [test.evaluate(system, x, t) for test in tests]
     scale = [abs(value) for value in values]  # largest |test value| so far
     spectrum = _stability(system, stability, x)
-    _accept(system, branch, writer, x, t, first.iterations, 0.0, time.perf_counter() - clock, spectrum, on_point)
+    _accept(system, branch, writer, x, t, first, 0.0, time.perf_counter() - clock, spectrum, on_point)
     return x, t, settings.step, values, scale, spectrum
 def _crossings_to_separate(solver, before, after) -> bool:
     """More than one eigenvalue crossed zero, and they are not one multiple eigenvalue."""
@@ -400,10 +413,14 @@ def _branch_point(system, branch, writer, solver, x, t, y, before, after, settin
     writer.write({"type": "branch_point", **point.as_record()})
 
 
-def _accept(system, branch, writer, x, t, iterations, step, seconds, spectrum=None, on_point=None):
+def _accept(system, branch, writer, x, t, result: NewtonResult, step, seconds, spectrum=None, on_point=None):
     record = point_record(system, x)
+    iterations = result.iterations
     point = Point(len(branch.points), record["parameters"], record["scalars"], record["functionals"], iterations, step,
-                  t.p, seconds, record["observables"], None if spectrum is None else spectrum.as_record())
+                  t.p, seconds, record["observables"], None if spectrum is None else spectrum.as_record(),
+                  result.reason, result.residual)
+    if result.stalled:
+        log.info("point %d accepted at a stall: %s (scaled residual %.2g)", point.index, result.reason, result.residual)
     branch.points.append(point)
     writer.write({"type": "point", "continued": system.parameter, **asdict(point)})
     if on_point is not None:

@@ -10,9 +10,10 @@ for bifurcations of dynamical equilibria", SIAM 2000, Ch. 4): with A = d(F, G)/d
 sigma vanishes exactly where A is singular, and its derivatives are sigma_z = -w^T (A_z v),
 here the derivatives of the rank-0 form Q = <w, A(u, s; lambda, mu) v> with v and w frozen:
 second derivatives of the residual come from UFL, never finite differences. On a fold curve A,
-and often J, is singular while both bordered systems are not: each is assembled whole and
-factorised by a pivoting LU (`newton.BorderedSolver`), the null-vector system once per iterate
-for v and, transposed, for w, the Newton system once per iterate and row.
+and often J, is singular while both bordered systems are not: both are solved by bordered
+solvers of the run's strategy (`linear_solvers`, direct by default) on one assembly of J per
+iterate (`newton.Assembler`), the null-vector system once per iterate for v and, transposed,
+for w, the Newton system once per iterate and row.
 b and c are updated to the last w and v at every accepted point.
 
 A cusp, where the fold curve ends (two fold curves meet and the fold disappears), is where the
@@ -33,7 +34,8 @@ from bifurcation import _compat
 from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, drive
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
-from bifurcation.newton import BorderedSolver, LinearSystem, State, load_field, same_state
+from bifurcation.linear_solvers import LinearSolverSettings, bordered_solver
+from bifurcation.newton import Assembler, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
 __all__ = ["FoldSystem", "Cusp", "fold_curve"]
@@ -43,11 +45,11 @@ class FoldSystem:
     """F = 0, G = 0, sigma = 0 in (u, s, lambda) with mu continued; a `newton.BorderedSystem`."""
 
     def __init__(self, problem: BifurcationProblem, free: str, parameter: str, prefix: str = "bif_fold_",
-                 field_weight: float = 1.0):
+                 field_weight: float = 1.0, solver_settings: LinearSolverSettings = LinearSolverSettings()):
         if free == parameter:
             raise InputError("a fold curve needs two different parameters")
         self.problem, self.free, self.parameter = problem, free, parameter
-        self.base = LinearSystem(problem, free, prefix, field_weight)
+        self.base = Assembler(problem, free, field_weight)
         self.m0 = problem.n_scalars
         self.m = self.m0 + 1  # scalars seen by the engine: problem's s, then lambda
         self.b = self.base.b
@@ -66,10 +68,10 @@ class FoldSystem:
         self.sigma = 0.0
         self.G = np.zeros(self.m)
         self._vec = _compat.petsc_vector
-        tdim = V.mesh.topology.dim
-        # [A b; c^T 0] (k = m0 + 1) and the Newton system in (u, s, lambda, mu) (k = m0 + 2)
-        self.null_solver = BorderedSolver(self.base.A, self.m0 + 1, prefix, tdim, self.counts, self.seconds)
-        self.newton_solver = BorderedSolver(self.base.A, self.m0 + 2, prefix, tdim, self.counts, self.seconds)
+        # [A b; c^T 0] (k = m0 + 1) and the Newton system in (u, s, lambda, mu) (k = m0 + 2), both on base.A
+        self.null_solver, self.newton_solver = (
+            bordered_solver(solver_settings, self.base.A, k, prefix, self.base.tdim, self.counts, self.seconds)
+            for k in (self.m0 + 1, self.m0 + 2))
         self._row_u = self.b.duplicate()
         self._row: State | None = None
 
@@ -117,6 +119,13 @@ class FoldSystem:
 
     def scalar(self, form) -> float:
         return self.base.scalar(form)
+
+    def scaled_residual(self) -> float:
+        """The assembler's scaled residual of (F, G), and sigma against the size of its
+        linearised terms (|sigma_u|_1 |v|-like: the row of the Newton system it heads)."""
+        size = self.sigma_u.norm(PETSc.NormType.N1) + float(np.abs(self.sigma_s).sum()) + abs(self.sigma_free) \
+            + abs(self.sigma_mu)
+        return max(self.base.scaled_residual(), abs(self.sigma) / size if size > 0 else abs(self.sigma))
 
     def vector(self, vec, form, bc_rows_zero):
         self.base.vector(vec, form, bc_rows_zero)
@@ -234,7 +243,8 @@ def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds:
     mu0 = problem.get_parameter(parameter)
     if not lo <= mu0 <= hi:
         raise InputError(f"start value {parameter} = {mu0:g} outside the fold-curve range [{lo:g}, {hi:g}]")
-    system = FoldSystem(problem, fold.parameter, parameter, settings.prefix, settings.field_weight)
+    system = FoldSystem(problem, fold.parameter, parameter, settings.prefix, settings.field_weight,
+                        settings.linear_solver)
     x = State(fold.state.u.copy(), np.append(fold.state.s, fold.state.p), mu0)
     t = fold.tangent  # at a fold the tangent is the null vector of A (its parameter part vanishes)
     system.set_borders((t.u, t.s), (t.u, t.s))

@@ -32,7 +32,8 @@ def _branch(options, relaxation):
 def test_a_workspace_shortfall_is_refactorised_with_more_and_changes_nothing(workspace_option):
     short = _branch(workspace_option, 0)
     assert short.stop_reason == "parameter bound"
-    assert short.counts.get("workspace_retries", 0) >= 1 and workspace_option.getInt(OPTION) > 0
+    # the retries' larger workspace was the solver's own: the user's option is as it was
+    assert short.counts.get("workspace_retries", 0) >= 1 and workspace_option.getInt(OPTION) == 0
     generous = _branch(workspace_option, 400)
     assert generous.counts.get("workspace_retries", 0) == 0
     assert len(short.points) == len(generous.points)

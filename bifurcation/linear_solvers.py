@@ -1,0 +1,637 @@
+"""Bordered linear solvers: [[J, B], [C^T, D]] [x; y] = [f; g] with k borders, by one of three strategies.
+
+    J  n x n field matrix (PETSc AIJ, updated in place by its owner)
+    B  n x k border columns, C^T k x n border rows (k Vecs each, ghosted like J's), D k x k
+
+Every solver follows `BorderedLinearSolver`: `factor(cols, rows, D)` at J's current values, then
+any number of `solve(f, g, transpose=False) -> (x, y)`; x is a new Vec like f, y has k entries,
+the same on every rank. A solver that cannot reach its accuracy raises `numpy.linalg.LinAlgError`
+naming the PETSc reason; it never returns an unconverged result. `bordered_solver(settings, ...)`
+builds the one chosen by `LinearSolverSettings.strategy`:
+
+direct     M assembled whole (`bordered.BorderedMatrix`) and factorised by an LU that pivots
+           (MUMPS, else KLU in serial 1D, else PETSc's LU); serial systems of at most
+           DENSE_LIMIT field dofs densely by LAPACK. Exact where J is singular and M is not.
+bordering  a KSP on J alone (default GMRES preconditioned by hypre BoomerAMG) inside block
+           elimination on J + B W C^T, with iterative refinement on the residual of the whole
+           bordered system until it is below `rtol` of the right-hand side. The rank-k term,
+           W = diag(w_j), w_j = ||J||_inf / (||B_j|| ||C_j||), deflates J's kernel: where M is
+           regular, [J B] has full row rank and [J; C^T] full column rank, so J + B W C^T is
+           regular for all but exceptional W even where J is exactly singular (the bulk
+           spinodal, every branch point), and the elimination is exact algebra for any W:
+               S = D - C^T Z,   Z = Jw^{-1} B (I + W D),   Jw = J + B W C^T,
+               y = S^{-1}(g - C^T q),   x = q - Z y,   q = Jw^{-1}(f + B W g).
+           The KSP's operator is Jw (a shell: J's product plus k rank-one terms) and its
+           preconditioner is built from J, so any PETSc preconditioner for J applies.
+krylov     a KSP on the whole assembled M: FGMRES with PCFIELDSPLIT, the Schur factorisation
+           over (field, border), hypre BoomerAMG on the J block and GMRES on the k x k Schur
+           complement; refined on M's true residual like `bordering`.
+
+PETSc options: each solver's KSP has the options prefix it is given (`bif_corrector_` for the
+continuation corrector, `bif_fold_` for fold curves), so `-bif_corrector_ksp_type ...`,
+`-bif_corrector_pc_type ...` (and for krylov `-bif_corrector_fieldsplit_0_pc_type ...`) override
+the defaults set here in code. Nothing is written into the global options database, with one
+exception scoped to a setUp: MUMPS's ICNTL(7), which PETSc 3.18 drops when set on the factor
+matrix (measured: INFOG(7) shows its own AMF), goes through a temporary option under the
+solver's prefix, set only if the user did not, and removed right after.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import numpy as np
+from petsc4py import PETSc
+
+from bifurcation.bordered import BorderedMatrix
+from bifurcation.errors import InputError
+
+__all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
+           "bordered_solver", "default_solver", "MUMPS_CONTROLS", "DENSE_LIMIT", "STRATEGIES"]
+
+log = logging.getLogger(__name__)
+
+DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense bordered system
+STRATEGIES = ("direct", "bordering", "krylov")
+WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation counts as failed
+
+# MUMPS's settings for bordered matrices (ICNTL/CNTL number: value), the one place they are set.
+# ICNTL(7) = 6, QAMD: recognises the border's quasi-dense rows and orders them last (with KLU's
+#   partial pivoting across them a factorisation at 2e4 1D cells took 28 s, MUMPS with QAMD 0.05 s).
+# ICNTL(14) = 100: twice the estimated workspace; pivoting off the diagonal in the border's zero
+#   block can outgrow the estimate (INFOG(1) = -9 next to the bulk spinodal at L = 800), and a
+#   shortfall is still retried with double (WORKSPACE_RETRIES, for that solver only).
+# CNTL(1) = 0.5, a stricter pivot threshold than MUMPS's 0.01: with 0.01 the corrector's steps
+#   stalled at a noise floor of ~1e-6 on wide elastic clusters (R = 0, L = 200) and faked a fold;
+#   two steps of iterative refinement (ICNTL(10) = 2) cured it too but cost 10% more.
+MUMPS_CONTROLS = {"icntl": {7: 6, 14: 100}, "cntl": {1: 0.5}}
+
+
+@dataclass(frozen=True)
+class LinearSolverSettings:
+    """How bordered systems are solved (see the module's doc for the strategies).
+
+    strategy         "direct" (default: exact, robust, memory grows with the factor),
+                     "bordering" (KSP on J, block elimination with refinement) or
+                     "krylov" (KSP on the whole bordered matrix, field-split preconditioner)
+    rtol             bordering, krylov: the relative residual of the whole bordered system
+                     (||[f; g] - M [x; y]|| / ||[f; g]||) a solve must reach, default 1e-12
+    inner_rtol       bordering, krylov: the KSP's relative tolerance in each solve (default
+                     1e-10; the refinement makes up the rest); -<prefix>ksp_rtol overrides it
+    max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
+    max_refinements  bordering, krylov: refinement steps per solve beyond the first (default 10)
+    """
+
+    strategy: str = "direct"
+    rtol: float = 1e-12
+    inner_rtol: float = 1e-10
+    max_iterations: int = 1000
+    max_refinements: int = 10
+    shift: float = 1e-4
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise InputError(f"linear solver strategy {self.strategy!r} must be one of {', '.join(STRATEGIES)}")
+        for name in ("rtol", "inner_rtol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0 < value < 1):
+                raise InputError(f"linear solver setting {name} = {value!r} must lie in (0, 1)")
+        if int(self.max_iterations) < 1 or int(self.max_refinements) < 0:
+            raise InputError(f"linear solver max_iterations = {self.max_iterations!r} must be >= 1 and "
+                             f"max_refinements = {self.max_refinements!r} >= 0")
+
+
+class BorderedLinearSolver(Protocol):
+    """What the systems (`newton.LinearSystem`, `fold_curve.FoldSystem`) ask of a bordered solver."""
+
+    ksp: PETSc.KSP  # the solver's KSP (under its options prefix)
+    counts: dict  # factor, solve (shared with the owning system)
+    seconds: dict  # factor, solve: seconds
+
+    def factor(self, cols: Sequence[PETSc.Vec], rows: Sequence[PETSc.Vec], D: np.ndarray) -> None:
+        """Prepare solves with J's current values, border columns B, border rows C and D (k x k)."""
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        """(x, y) solving M [x; y] = [f; g] (M^T if transpose); raises LinAlgError on failure."""
+
+    def destroy(self) -> None:
+        """Free the PETSc objects."""
+
+
+def bordered_solver(settings: LinearSolverSettings, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict,
+                    seconds: dict) -> BorderedLinearSolver:
+    """The bordered solver of `settings.strategy` for J (updated in place by its owner) and k borders.
+
+    Serial systems of at most DENSE_LIMIT field dofs are always solved densely (no KSP is built
+    for them but an unused one, so that options under the prefix stay valid)."""
+    dense = J.getComm().size == 1 and J.getSize()[0] <= DENSE_LIMIT
+    kind = {"direct": DirectSolver, "bordering": BorderingSolver, "krylov": KrylovSolver}[settings.strategy]
+    if dense:
+        kind = DirectSolver
+    return kind(J, k, prefix, tdim, counts, seconds, settings)
+
+
+def default_solver(comm, tdim: int) -> dict:
+    """The direct solver chosen by structure: {'pc_factor_mat_solver_type': ..., 'pc_factor_mat_ordering_type': ...}.
+
+    Every choice but the last pivots. MUMPS (with MUMPS_CONTROLS); KLU only without MUMPS, in
+    serial 1D (see MUMPS_CONTROLS for why not before it); PETSc's own LU, which does not pivot,
+    only without either.
+    """
+    if PETSc.Sys.hasExternalPackage("mumps"):
+        return {"pc_factor_mat_solver_type": "mumps"}
+    if comm.size == 1 and tdim <= 1 and PETSc.Sys.hasExternalPackage("suitesparse"):
+        return {"pc_factor_mat_solver_type": "klu"}
+    return {"pc_factor_mat_solver_type": "petsc", "pc_factor_mat_ordering_type": "nd"}
+
+
+@contextlib.contextmanager
+def _scoped_options(values: dict, override: bool = False):
+    """Options set for the duration of a block and then removed (or restored): nothing stays in the
+    database. Without `override`, names the user set are left alone (their value wins)."""
+    options = PETSc.Options()
+    saved = {}
+    for name, value in values.items():
+        present = options.hasName(name)
+        if present and not override:
+            continue
+        saved[name] = options.getString(name) if present else None
+        options.setValue(name, value)
+    try:
+        yield
+    finally:
+        for name, before in saved.items():
+            if before is None:
+                options.delValue(name)
+            else:
+                options.setValue(name, before)
+
+
+def _reason(ksp: PETSc.KSP) -> str:
+    return f"KSP reason {ksp.getConvergedReason()} after {ksp.getIterationNumber()} iterations"
+
+
+class DirectSolver:
+    """M factorised whole by an LU that pivots (MUMPS with MUMPS_CONTROLS, KLU, PETSc), or densely
+    by LAPACK for serial systems of at most DENSE_LIMIT field dofs."""
+
+    def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
+                 settings: LinearSolverSettings = LinearSolverSettings()):
+        self.J, self.k, self.prefix = J, k, prefix
+        self.counts, self.seconds = counts, seconds
+        comm = J.getComm()
+        self.dense = comm.size == 1 and J.getSize()[0] <= DENSE_LIMIT
+        self.ksp = PETSc.KSP().create(comm)
+        self.ksp.setOptionsPrefix(prefix)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("lu")
+        choice = default_solver(comm.tompi4py(), tdim)
+        pc.setFactorSolverType(choice["pc_factor_mat_solver_type"])
+        if "pc_factor_mat_ordering_type" in choice:
+            pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
+        self.ksp.setFromOptions()
+        self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
+        self._M = self._rhs = self._out = None
+        self._failed = False
+        self._workspace: int | None = None  # ICNTL(14) after a workspace retry (this solver's only)
+
+    def _set_up(self) -> None:
+        """ksp.setUp() with MUMPS_CONTROLS on the factor matrix (options under the prefix still win)."""
+        pc = self.ksp.getPC()
+        if pc.getType() != "lu" or pc.getFactorSolverType() != "mumps":
+            self.ksp.setUp()
+            return
+        scoped = {f"{self.prefix}mat_mumps_icntl_7": MUMPS_CONTROLS["icntl"][7]}
+        with _scoped_options(scoped):
+            self.ksp.setFromOptions()
+            pc.setFactorSetUpSolverType()
+            factor = pc.getFactorMatrix()
+            for number, value in MUMPS_CONTROLS["icntl"].items():
+                factor.setMumpsIcntl(number, value)
+            for number, value in MUMPS_CONTROLS["cntl"].items():
+                factor.setMumpsCntl(number, value)
+            if self._workspace is None:
+                self.ksp.setUp()
+            else:  # the retry's workspace beats a user's ICNTL(14): that is what failed
+                with _scoped_options({f"{self.prefix}mat_mumps_icntl_14": self._workspace}, override=True):
+                    self.ksp.setUp()
+
+    def factor(self, cols, rows, D: np.ndarray) -> None:
+        """M from J's current values, border columns B (k Vecs), border rows C (k Vecs) and D (k x k)."""
+        started = time.perf_counter()
+        if self.dense:
+            n = self.J.getSize()[0]
+            M = np.zeros((n + self.k, n + self.k))
+            M[:n, :n] = self.J.getValues(range(n), range(n))
+            for j, col in enumerate(cols):
+                M[:n, n + j] = col.getArray(readonly=True)[:n]
+            for i, row in enumerate(rows):
+                M[n + i, :n] = row.getArray(readonly=True)[:n]
+            M[n:, n:] = D
+            self._M = M
+        else:
+            if self.matrix is None:
+                self.matrix = BorderedMatrix(self.J, self.k)
+                self._rhs, self._out = self.matrix.vector(), self.matrix.vector()
+            if self._failed:
+                # PETSc's MUMPS interface skips every numeric factorisation after a failed one (its
+                # MatFactorNumeric returns at once while INFOG(1) < 0), so that one singular matrix
+                # (a branch point's location landing on a multiple zero eigenvalue) failed every
+                # later solve: start afresh
+                self.ksp.reset()
+                self._failed = False
+            self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
+            try:
+                self._set_up()
+            except PETSc.Error as error:
+                self._failed = True
+                raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
+        self.counts["factor"] += 1
+        self.seconds["factor"] += time.perf_counter() - started
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        """(x, y) for the right-hand side (f, g), with M^T if `transpose`; x is a new Vec like f."""
+        started = time.perf_counter()
+        x = f.duplicate()
+        if self.dense:
+            n = self._M.shape[0] - self.k
+            try:
+                xy = np.linalg.solve(self._M.T if transpose else self._M, np.concatenate([f.getArray(readonly=True)[:n], g]))
+            except np.linalg.LinAlgError as error:
+                raise np.linalg.LinAlgError(f"singular bordered system ({error})") from None
+            x.getArray()[:n] = xy[:n]
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            y = xy[n:]
+        else:
+            self.matrix.join(f, g, self._rhs)
+            for _ in range(WORKSPACE_RETRIES + 1):
+                (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
+                reason = self.ksp.getConvergedReason()
+                if reason >= 0 or not self._more_workspace():
+                    break
+            if reason < 0:
+                self._failed = True
+                raise np.linalg.LinAlgError(f"bordered solve failed (KSP reason {reason})")
+            y = self.matrix.split(self._out, x)
+        self.counts["solve"] += 1
+        self.seconds["solve"] += time.perf_counter() - started
+        return x, y
+
+    def _more_workspace(self) -> bool:
+        """After a failed factorisation: if MUMPS ran out of workspace (INFOG(1) = -8 or -9: its
+        estimate from the analysis fell short once pivoting delayed rows of the border's zero
+        block), double ICNTL(14) for this solver and factorise again from the analysis on; True if it did."""
+        pc = self.ksp.getPC()
+        if pc.getType() != "lu" or pc.getFactorSolverType() != "mumps":
+            return False
+        factor = pc.getFactorMatrix()
+        code = factor.getMumpsInfog(1)
+        if code not in (-8, -9):
+            return False
+        self._workspace = 2 * max(factor.getMumpsIcntl(14), 20)
+        log.info("MUMPS workspace too small (INFOG(1) = %d): ICNTL(14) -> %d, factorising again", code, self._workspace)
+        self.counts["workspace_retries"] = self.counts.get("workspace_retries", 0) + 1
+        pc.reset()
+        self.ksp.setOperators(self.matrix.mat)
+        self._set_up()
+        return True
+
+    def destroy(self) -> None:
+        self.ksp.destroy()
+        if self.matrix is not None:
+            self.matrix.destroy()
+            for vec in (self._rhs, self._out):
+                vec.destroy()
+
+
+class _Refined:
+    """Iterative refinement on the whole bordered residual, shared by the iterative strategies:
+    `_correction(r, r_g, transpose)` is the approximate inverse, `_residual` the exact one."""
+
+    def _refine(self, f: PETSc.Vec, g: np.ndarray, transpose: bool) -> tuple[PETSc.Vec, np.ndarray]:
+        started = time.perf_counter()
+        g = np.asarray(g, dtype=float)
+        size = np.sqrt(f.norm() ** 2 + g @ g)
+        x, y = self._correction(f, g, transpose)
+        steps, history = 0, []
+        while True:
+            r, r_g = self._residual(x, y, f, g, transpose)
+            relative = np.sqrt(r.norm() ** 2 + r_g @ r_g) / size if size > 0 else 0.0
+            history.append(relative)
+            # the residual's own round-off, ~eps |J| |x| / |rhs|, bounds what any solver can show
+            floor = 100 * np.finfo(float).eps * self._J_norm * x.norm(PETSc.NormType.INFINITY) \
+                / f.norm(PETSc.NormType.INFINITY) if f.norm(PETSc.NormType.INFINITY) > 0 else 0.0
+            if relative <= max(self.settings.rtol, floor):
+                r.destroy()
+                break
+            if not np.isfinite(relative) or steps >= self.settings.max_refinements or (
+                    steps >= 2 and relative > 0.5 * history[-2]):
+                r.destroy()
+                x.destroy()
+                raise np.linalg.LinAlgError(
+                    f"{self.name} bordered solve did not reach rtol = {self.settings.rtol:g}: relative residual "
+                    f"{', '.join(f'{h:.2g}' for h in history)} after {steps} refinement step(s)")
+            dx, dy = self._correction(r, r_g, transpose)
+            x.axpy(1.0, dx)
+            y = y + dy
+            r.destroy()
+            dx.destroy()
+            steps += 1
+        self.counts["solve"] += 1
+        self.counts["refinements"] = self.counts.get("refinements", 0) + steps
+        self.seconds["solve"] += time.perf_counter() - started
+        return x, y
+
+    def _residual(self, x, y, f, g, transpose):
+        """([f; g] - M [x; y]) (M^T if transpose), with J and the stored borders."""
+        B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
+        D = self.D.T if transpose else self.D
+        r = f.copy()
+        Jx = f.duplicate()
+        (self.J.multTranspose if transpose else self.J.mult)(x, Jx)
+        r.axpy(-1.0, Jx)
+        Jx.destroy()
+        for j, col in enumerate(B):
+            r.axpy(-y[j], col)
+        r_g = g - np.array([row.dot(x) for row in C]) - D @ y
+        return r, r_g
+
+    def _keep_borders(self, cols, rows, D) -> None:
+        for vec in (*self.cols, *self.rows):
+            vec.destroy()
+        self._J_norm = self.J.norm(PETSc.NormType.INFINITY)
+        self.cols = [col.copy() for col in cols]
+        self.rows = [row.copy() for row in rows]
+        self.D = np.array(D, dtype=float).reshape(self.k, self.k)
+
+    def _configure_ksp(self, ksp: PETSc.KSP, settings: LinearSolverSettings) -> None:
+        ksp.setTolerances(rtol=settings.inner_rtol, atol=0.0, max_it=settings.max_iterations)
+
+
+class _ShiftedJ:
+    """The shell operator Jw = J + B W C^T (or its transpose) of `BorderingSolver`."""
+
+    def __init__(self, solver: "BorderingSolver", transpose: bool):
+        self.solver, self.transpose = solver, transpose
+
+    def mult(self, mat, x, out):
+        s = self.solver
+        B, C = (s.rows, s.cols) if self.transpose else (s.cols, s.rows)
+        (s.J.multTranspose if self.transpose else s.J.mult)(x, out)
+        for w, col, row in zip(s.W, B, C):
+            if w:
+                out.axpy(w * row.dot(x), col)
+
+    def multTranspose(self, mat, x, out):
+        _ShiftedJ(self.solver, not self.transpose).mult(mat, x, out)
+
+
+class BorderingSolver(_Refined):
+    """Block elimination with a KSP on J + B W C^T (operator) and J (preconditioner), refined on
+    the whole bordered residual (see the module's doc)."""
+
+    name = "bordering"
+
+    def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
+                 settings: LinearSolverSettings = LinearSolverSettings()):
+        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
+        self.cols, self.rows = [], []
+        self.counts, self.seconds = counts, seconds
+        comm = J.getComm()
+        self.ksp = self._make_ksp()
+        self._ksp_T = self._shell_T = self._P_T = None
+        self._shell = PETSc.Mat().createPython(J.getSizes(), _ShiftedJ(self, False), comm=comm)
+        self._shell.setUp()
+        self.W = np.zeros(k)
+        self._Z = {}
+        self._P: PETSc.Mat | None = None  # J + shift ||J|| I, the preconditioner's matrix
+
+    def _make_ksp(self) -> PETSc.KSP:
+        ksp = PETSc.KSP().create(self.J.getComm())
+        ksp.setOptionsPrefix(self.prefix)
+        ksp.setType("gmres")
+        ksp.setGMRESRestart(100)
+        # right preconditioning, so that the test is on the true residual: a preconditioner built
+        # from the singular J leaves a left-preconditioned residual small where the true one is not
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        ksp.getPC().setType("hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg")
+        self._configure_ksp(ksp, self.settings)
+        ksp.setFromOptions()
+        return ksp
+
+    def factor(self, cols, rows, D: np.ndarray) -> None:
+        started = time.perf_counter()
+        self._keep_borders(cols, rows, D)
+        if self._P_T is not None:
+            self._P_T.destroy()
+            self._P_T = None
+        scale = self._J_norm
+        self.W = np.array([scale / (c.norm() * r.norm()) if c.norm() > 0 and r.norm() > 0 else 0.0
+                           for c, r in zip(self.cols, self.rows)])
+        if self._P is None:
+            self._P = self.J.duplicate(copy=True)
+        else:
+            self.J.copy(self._P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self._P.shift(self.settings.shift * scale)
+        self.ksp.setOperators(self._shell, self._P)
+        try:
+            self.ksp.setUp()
+        except PETSc.Error as error:
+            raise np.linalg.LinAlgError(f"bordering: preconditioner set-up failed (PETSc error {error.ierr})") from None
+        for Z in self._Z.values():
+            for vec in Z[0]:
+                vec.destroy()
+        self._Z = {}
+        self.counts["factor"] += 1
+        self.seconds["factor"] += time.perf_counter() - started
+
+    def _transposed_ksp(self) -> PETSc.KSP:
+        """A KSP on Jw^T with P^T assembled: PETSc's transposed application of hypre broke down
+        (KSP reason -5 after one iteration). Built at the first transposed solve after a factor."""
+        if self._ksp_T is None:
+            self._ksp_T = self._make_ksp()
+            self._shell_T = PETSc.Mat().createPython(self.J.getSizes(), _ShiftedJ(self, True), comm=self.J.getComm())
+            self._shell_T.setUp()
+        if self._P_T is None:
+            self._P_T = self._P.transpose()
+            self._ksp_T.setOperators(self._shell_T, self._P_T)
+            self._ksp_T.setUp()
+        return self._ksp_T
+
+    def _solve_shifted(self, rhs: PETSc.Vec, transpose: bool) -> PETSc.Vec:
+        out = rhs.duplicate()
+        ksp = self._transposed_ksp() if transpose else self.ksp
+        ksp.solve(rhs, out)
+        if ksp.getConvergedReason() < 0:
+            out.destroy()
+            raise np.linalg.LinAlgError(f"bordering: the solve with J + B W C^T failed ({_reason(ksp)})")
+        out.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return out
+
+    def _schur(self, transpose: bool):
+        """(Z, S) of the elimination (for M or M^T), computed at the first solve that needs them."""
+        if transpose not in self._Z:
+            B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
+            D = self.D.T if transpose else self.D
+            Y = [self._solve_shifted(col, transpose) for col in B]
+            mix = np.eye(self.k) + self.W[:, None] * D  # I + W D
+            Z = []
+            for j in range(self.k):
+                z = Y[0].duplicate()
+                z.set(0.0)
+                for i, vec in enumerate(Y):
+                    z.axpy(mix[i, j], vec)
+                Z.append(z)
+            for vec in Y:
+                vec.destroy()
+            S = D - np.array([[row.dot(z) for z in Z] for row in C])
+            self._Z[transpose] = (Z, S)
+        return self._Z[transpose]
+
+    def _correction(self, f, g, transpose):
+        B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
+        Z, S = self._schur(transpose)
+        rhs = f.copy()
+        for w, col, value in zip(self.W, B, g):
+            if w:
+                rhs.axpy(w * value, col)
+        q = self._solve_shifted(rhs, transpose)
+        rhs.destroy()
+        try:
+            y = np.linalg.solve(S, g - np.array([row.dot(q) for row in C]))
+        except np.linalg.LinAlgError as error:
+            q.destroy()
+            raise np.linalg.LinAlgError(f"bordering: singular Schur complement ({error})") from None
+        for j, z in enumerate(Z):
+            q.axpy(-y[j], z)
+        q.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return q, y
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        return self._refine(f, g, transpose)
+
+    def destroy(self) -> None:
+        for obj in (self.ksp, self._shell, self._P, self._ksp_T, self._shell_T, self._P_T):
+            if obj is not None:
+                obj.destroy()
+        for Z, _ in self._Z.values():
+            for vec in Z:
+                vec.destroy()
+        for vec in (*self.cols, *self.rows):
+            vec.destroy()
+
+
+class KrylovSolver(_Refined):
+    """FGMRES on the assembled M with a Schur field split over (field, border): hypre on J's
+    block, GMRES on the k x k Schur complement; refined on M's true residual. The transposed
+    system is solved with M^T assembled (PCFIELDSPLIT has no transposed Schur application)."""
+
+    name = "krylov"
+
+    def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
+                 settings: LinearSolverSettings = LinearSolverSettings()):
+        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
+        self.cols, self.rows = [], []
+        self.counts, self.seconds = counts, seconds
+        self.comm = J.getComm()
+        self.matrix: BorderedMatrix | None = None
+        self._ksp = {}  # transpose: KSP
+        self._transposed = None  # M^T
+        self.ksp = self._make_ksp()
+
+    def _make_ksp(self) -> PETSc.KSP:
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(self.prefix)
+        ksp.setType("fgmres")
+        ksp.setGMRESRestart(100)
+        self._configure_ksp(ksp, self.settings)
+        pc = ksp.getPC()
+        pc.setType("fieldsplit")
+        pc.setFieldSplitType(PETSc.PC.CompositeType.SCHUR)
+        pc.setFieldSplitSchurFactType(PETSc.PC.SchurFactType.FULL)
+        pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.A11)
+        ksp.setFromOptions()
+        return ksp
+
+    def _split(self, ksp: PETSc.KSP) -> None:
+        """The field and border index sets, and the blocks' defaults (their options still win)."""
+        pc = ksp.getPC()
+        m = self.matrix
+        fields = PETSc.IS().createStride(m.n_local, m.start, 1, comm=self.comm)
+        border = PETSc.IS().createStride(m.k_local, m.n, 1, comm=self.comm)
+        pc.setFieldSplitIS(("0", fields), ("1", border))
+        ksp.setUp()
+        block, schur = pc.getFieldSplitSubKSP()
+        block.setType("preonly")
+        block.getPC().setType("hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg")
+        schur.setType("gmres")
+        schur.getPC().setType("none")
+        schur.setTolerances(rtol=1e-14, atol=0.0, max_it=10 * self.k)
+        for sub in (block, schur):
+            sub.setFromOptions()
+        ksp.setUp()
+
+    def factor(self, cols, rows, D: np.ndarray) -> None:
+        started = time.perf_counter()
+        self._keep_borders(cols, rows, D)
+        if self.matrix is None:
+            self.matrix = BorderedMatrix(self.J, self.k)
+        M = self.matrix.update(self.J, cols, rows, D)
+        for transpose, ksp in list(self._ksp.items()):
+            if transpose:
+                ksp.destroy()
+                del self._ksp[transpose]
+        try:
+            self.ksp.setOperators(M)
+            if False not in self._ksp:
+                self._split(self.ksp)
+                self._ksp[False] = self.ksp
+            else:
+                self.ksp.setUp()
+        except PETSc.Error as error:
+            raise np.linalg.LinAlgError(f"krylov: preconditioner set-up failed (PETSc error {error.ierr})") from None
+        self.counts["factor"] += 1
+        self.seconds["factor"] += time.perf_counter() - started
+
+    def _ksp_for(self, transpose: bool) -> PETSc.KSP:
+        if transpose not in self._ksp:
+            if self._transposed is not None:
+                self._transposed.destroy()
+            self._transposed = self.matrix.mat.transpose()
+            ksp = self._make_ksp()
+            ksp.setOperators(self._transposed)
+            self._split(ksp)
+            self._ksp[True] = ksp
+        return self._ksp[transpose]
+
+    def _correction(self, f, g, transpose):
+        ksp = self._ksp_for(transpose)
+        rhs, out = self.matrix.vector(), self.matrix.vector()
+        self.matrix.join(f, g, rhs)
+        ksp.solve(rhs, out)
+        reason = ksp.getConvergedReason()
+        if reason < 0:
+            rhs.destroy()
+            out.destroy()
+            raise np.linalg.LinAlgError(f"krylov: the bordered solve failed ({_reason(ksp)})")
+        x = f.duplicate()
+        y = self.matrix.split(out, x)
+        rhs.destroy()
+        out.destroy()
+        return x, y
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        return self._refine(f, g, transpose)
+
+    def destroy(self) -> None:
+        for ksp in {id(k): k for k in (self.ksp, *self._ksp.values())}.values():
+            ksp.destroy()
+        for obj in (self._transposed, self.matrix):
+            if obj is not None:
+                obj.destroy()
+        for vec in (*self.cols, *self.rows):
+            vec.destroy()

@@ -1,0 +1,157 @@
+"""The bordered-solver strategies against a dense numpy solve of the same matrix, and against each other.
+
+Neumann Bratu with a mean constraint at lambda = 0 (studies/neumann_bratu.py): J is the Neumann
+stiffness, exactly singular, the bordered matrix M regular. Every reference is
+`numpy.linalg.solve` of M built from J's entries and the border vectors, gathered on every rank.
+"""
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.errors import InputError
+from bifurcation.events import Fold
+from bifurcation.linear_solvers import LinearSolverSettings
+from bifurcation.newton import LinearSystem
+from studies.bench_bordered import Bordered
+from studies.bratu import bratu_problem
+from studies.neumann_bratu import neumann_bratu_problem
+
+LAMBDA_C = 3.513830719125161  # 1D Bratu's fold, exact
+STRATEGIES = ["direct", "bordering", "krylov"]
+# the iterative strategies refined to round-off: cond(M) ~ 1.6e4 here, so 1e-10 in the solution
+# needs a backward error of ~1e-15
+TIGHT = {"rtol": 2e-13, "max_refinements": 20}
+
+
+def _settings(strategy: str) -> LinearSolverSettings:
+    return LinearSolverSettings(strategy, **({} if strategy == "direct" else TIGHT))
+
+
+def _assembled(strategy, cells=200, lam=0.0, prefix="bif_test_seam_"):
+    system = LinearSystem(neumann_bratu_problem(cells, lam=lam), "lambda", prefix=prefix,
+                          solver_settings=_settings(strategy))
+    system.residual()
+    system.jacobian()
+    return system, Bordered(system)
+
+
+def _error(s: Bordered, x, y, expected) -> float:
+    return float(np.linalg.norm(s.gather(x, y) - expected) / np.linalg.norm(expected))
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_singular_field_block_against_a_dense_solve(strategy):
+    system, s = _assembled(strategy)
+    M, rhs = s.dense()
+    n = M.shape[0] - s.k
+    J = M[:n, :n]
+    assert np.linalg.svd(J, compute_uv=False)[-1] < 1e-12 * np.linalg.norm(J, 2)  # J exactly singular
+    assert np.linalg.cond(M) < 1e6
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    # the transposed solve (the fold curves' left null vectors)
+    x, y = system.solver.solve(s.f, s.g, transpose=True)
+    assert _error(s, x, y, np.linalg.solve(M.T, rhs)) < 1e-10
+    system.destroy()
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("strategy", ["bordering", "krylov"])
+def test_regular_field_block_and_a_new_state(strategy):
+    # lambda = 1 (J regular, indefinite), then J at another state and another row: each solve
+    # against its own dense matrix
+    system, s = _assembled(strategy, cells=150, lam=1.0)
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    M, rhs = s.dense()
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    system.problem.set_parameter("lambda", 2.0)
+    system.problem.u.interpolate(lambda x: np.cos(np.pi * x[0]))
+    system.jacobian()
+    other = Bordered(system, seed=7)
+    out = system.solve(other.row, other.f, other.g[:-1], other.g[-1])
+    M, rhs = other.dense()
+    assert _error(other, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    system.destroy()
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_the_options_database_is_left_as_it_was(strategy):
+    before = dict(PETSc.Options().getAll())
+    system, s = _assembled(strategy)
+    system.solve(s.row, s.f, s.g[:-1], s.g[-1]).destroy()
+    system.destroy()
+    assert dict(PETSc.Options().getAll()) == before
+
+
+@pytest.mark.mpi
+def test_mumps_controls_are_set_on_the_factor_and_user_options_win():
+    options = PETSc.Options()
+    prefix = "bif_test_mumps_"
+    system, s = _assembled("direct", prefix=prefix)
+    system.solve(s.row, s.f, s.g[:-1], s.g[-1]).destroy()
+    factor = system.ksp.getPC().getFactorMatrix()
+    assert (factor.getMumpsIcntl(7), factor.getMumpsIcntl(14), factor.getMumpsCntl(1)) == (6, 100, 0.5)
+    system.destroy()
+    options[f"{prefix}mat_mumps_icntl_7"] = 0
+    options[f"{prefix}mat_mumps_cntl_1"] = 0.1
+    try:
+        system, s = _assembled("direct", prefix=prefix)
+        system.solve(s.row, s.f, s.g[:-1], s.g[-1]).destroy()
+        factor = system.ksp.getPC().getFactorMatrix()
+        assert (factor.getMumpsIcntl(7), factor.getMumpsCntl(1)) == (0, 0.1)
+        assert factor.getMumpsInfog(7) == 0  # the ordering MUMPS actually used: AMD
+        system.destroy()
+    finally:
+        for name in ("icntl_7", "cntl_1"):
+            options.delValue(f"{prefix}mat_mumps_{name}")
+
+
+def test_an_iterative_solver_that_cannot_converge_says_so():
+    # three Krylov iterations and no refinement cannot reach the bordered tolerance: a LinAlgError
+    # naming the KSP's reason, not an unconverged result
+    system = LinearSystem(neumann_bratu_problem(300, comm=MPI.COMM_SELF), "lambda", prefix="bif_test_fail_",
+                          solver_settings=LinearSolverSettings("bordering", max_iterations=3, max_refinements=0))
+    system.residual()
+    system.jacobian()
+    s = Bordered(system)
+    with pytest.raises(np.linalg.LinAlgError, match="KSP reason -3"):
+        system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    system.destroy()
+
+
+def test_a_user_preconditioner_under_the_prefix_is_used():
+    options = PETSc.Options()
+    prefix = "bif_test_jacobi_"
+    options[f"{prefix}pc_type"] = "jacobi"
+    try:
+        system, s = _assembled("bordering", cells=60, prefix=prefix)
+        assert system.ksp.getPC().getType() == "jacobi"
+        out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+        M, rhs = s.dense()
+        assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+        system.destroy()
+    finally:
+        options.delValue(f"{prefix}pc_type")
+
+
+@pytest.mark.parametrize("bad", [{"strategy": "iterative"}, {"rtol": 0.0}, {"rtol": 2.0}, {"max_iterations": 0}])
+def test_bad_settings_name_the_setting(bad):
+    name = next(iter(bad))
+    with pytest.raises(InputError, match=name):
+        LinearSolverSettings(**bad)
+
+
+@pytest.mark.mpi
+def test_every_strategy_finds_the_same_bratu_fold():
+    folds = {}
+    for strategy in STRATEGIES:
+        settings = ContinuationSettings(step=0.2, linear_solver=LinearSolverSettings(strategy))
+        branch = continuation(bratu_problem(100, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()])
+        folds[strategy] = branch.events_of("fold")[0].value
+    assert abs(folds["direct"] - LAMBDA_C) < 2e-3  # P1 on 100 cells: h^2 error ~ 7e-4
+    for strategy in ("bordering", "krylov"):
+        assert abs(folds[strategy] - folds["direct"]) < 1e-9 * LAMBDA_C
