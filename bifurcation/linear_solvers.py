@@ -198,27 +198,36 @@ class DirectSolver:
         self._M = self._rhs = self._out = None
         self._failed = False
         self._workspace: int | None = None  # ICNTL(14) after a workspace retry (this solver's only)
+        self._configured = False  # the factor matrix has its controls (False again after a reset)
 
     def _set_up(self) -> None:
-        """ksp.setUp() with MUMPS_CONTROLS on the factor matrix (options under the prefix still win)."""
+        """ksp.setUp(), with MUMPS_CONTROLS (and a retry's workspace) on a new factor matrix.
+
+        PETSc 3.18 reads the options under the prefix when the factor is created
+        (setFactorSetUpSolverType after setFromOptions) and again at the analysis; a control
+        set on the factor in between is kept where no option names it, so only those the
+        user did not give are set. ICNTL(7) set on the
+        factor is dropped at the analysis (measured: INFOG(7) = 2, MUMPS's own choice), so it
+        is a scoped option. A numeric refactorisation keeps the factor and its controls."""
         pc = self.ksp.getPC()
-        if pc.getType() != "lu" or pc.getFactorSolverType() != "mumps":
+        if self._configured or pc.getType() != "lu" or pc.getFactorSolverType() != "mumps":
             self.ksp.setUp()
             return
-        scoped = {f"{self.prefix}mat_mumps_icntl_7": MUMPS_CONTROLS["icntl"][7]}
-        with _scoped_options(scoped):
+        options = PETSc.Options()
+        given = lambda kind, number: options.hasName(f"{self.prefix}mat_mumps_{kind}_{number}")
+        with _scoped_options({f"{self.prefix}mat_mumps_icntl_7": MUMPS_CONTROLS["icntl"][7]}):
             self.ksp.setFromOptions()
             pc.setFactorSetUpSolverType()
             factor = pc.getFactorMatrix()
-            for number, value in MUMPS_CONTROLS["icntl"].items():
-                factor.setMumpsIcntl(number, value)
-            for number, value in MUMPS_CONTROLS["cntl"].items():
-                factor.setMumpsCntl(number, value)
-            if self._workspace is None:
+            for kind, set_control in (("icntl", factor.setMumpsIcntl), ("cntl", factor.setMumpsCntl)):
+                for number, value in MUMPS_CONTROLS[kind].items():
+                    if not given(kind, number):
+                        set_control(number, value)
+            # a retry's workspace beats a user's ICNTL(14), read again at the analysis: that is what failed
+            retry = {} if self._workspace is None else {f"{self.prefix}mat_mumps_icntl_14": self._workspace}
+            with _scoped_options(retry, override=True):
                 self.ksp.setUp()
-            else:  # the retry's workspace beats a user's ICNTL(14): that is what failed
-                with _scoped_options({f"{self.prefix}mat_mumps_icntl_14": self._workspace}, override=True):
-                    self.ksp.setUp()
+        self._configured = True
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
         """M from J's current values, border columns B (k Vecs), border rows C (k Vecs) and D (k x k)."""
@@ -244,6 +253,7 @@ class DirectSolver:
                 # later solve: start afresh
                 self.ksp.reset()
                 self._failed = False
+                self._configured = False
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
             try:
                 self._set_up()
@@ -296,6 +306,7 @@ class DirectSolver:
         log.info("MUMPS workspace too small (INFOG(1) = %d): ICNTL(14) -> %d, factorising again", code, self._workspace)
         self.counts["workspace_retries"] = self.counts.get("workspace_retries", 0) + 1
         pc.reset()
+        self._configured = False
         self.ksp.setOperators(self.matrix.mat)
         self._set_up()
         return True

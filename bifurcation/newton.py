@@ -482,7 +482,8 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
             reason = f"stalled: steps at {size / reference:.2g} (nearly singular Jacobian)"
             return NewtonResult(x, iteration, True, reason, residual)
         if iteration >= 3 and size > divergence_factor * previous:
-            return NewtonResult(x, iteration, False, f"Newton diverging (step {size:.3g} after {previous:.3g})", residual)
+            return NewtonResult(x, iteration, False, f"Newton diverging (step {size:.3g} after {previous:.3g}, "
+                                                  f"scaled residual {residual:.2g})", residual)
         previous = size
     return NewtonResult(x, max_iterations, False, f"no convergence in {max_iterations} Newton iterations "
                                                   f"(scaled residual {residual:.2g})", residual)

@@ -1,0 +1,74 @@
+"""Newton's acceptance: converged on the step and the scaled residual, or accepted at a stall and counted.
+
+The stall is made on purpose: the residual is assembled with noise of a known size added (1e-9
+of the size of its terms, far above round-off and far below the step tolerance's square root),
+so Newton's steps cannot shrink below what that noise moves the solution by.
+"""
+import json
+
+import numpy as np
+import pytest
+from petsc4py import PETSc
+
+from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.newton import Assembler
+from studies.bratu import bratu_problem
+
+NOISE = 1e-9  # relative to ||J||_inf (1 + ||u||_inf), the scaled residual's denominator
+
+
+@pytest.fixture
+def noisy_residual(monkeypatch):
+    rng = np.random.default_rng(3)
+    clean = Assembler.residual
+
+    def noisy(self):
+        clean(self)
+        if not self.A.assembled:  # before the first Jacobian
+            return
+        scale = self.A.norm(PETSc.NormType.INFINITY) * (1.0 + self.problem.x.norm(PETSc.NormType.INFINITY))
+        array = self.b.getArray()
+        array += NOISE * scale * rng.standard_normal(array.shape)
+
+    monkeypatch.setattr(Assembler, "residual", noisy)
+
+
+def _branch(stream=None, **settings):
+    settings = ContinuationSettings(step=0.2, max_steps=6, **settings)
+    return continuation(bratu_problem(60, lam=0.5), "lambda", (0.5, 3.0), settings, stream=stream)
+
+
+@pytest.mark.mpi
+def test_a_clean_branch_converges_plainly_with_its_residual_below_the_tolerance(tmp_path):
+    stream = tmp_path / "branch.jsonl"
+    branch = _branch(stream)
+    assert len(branch.points) == 7 and branch.counts["accepted_at_stall"] == 0
+    assert all(point.newton_reason == "converged" for point in branch.points)
+    residuals = np.array([point.newton_residual for point in branch.points])
+    assert np.all(residuals < 1e-10)
+    # what the stream says is what the points say
+    records = [json.loads(line) for line in stream.read_text().splitlines()] if stream.exists() else []
+    if records:
+        points = [r for r in records if r["type"] == "point"]
+        assert [p["newton_reason"] for p in points] == ["converged"] * 7
+        assert records[-1]["counts"]["accepted_at_stall"] == 0
+
+
+def test_points_accepted_at_a_stall_say_so_and_are_counted(noisy_residual):
+    branch = _branch()
+    stalled = [point for point in branch.points if point.newton_reason != "converged"]
+    assert stalled and branch.counts["accepted_at_stall"] == len(stalled)
+    assert all(point.newton_reason.startswith("stalled: ") for point in stalled)
+    # the injected noise is what is left: a residual above the plain tolerance, near the noise
+    residuals = np.array([point.newton_residual for point in stalled])
+    assert np.all(residuals > 1e-10) and np.all(residuals < 1e-5)
+    assert np.all(residuals > 0.1 * NOISE)
+
+
+def test_a_stalled_step_is_not_accepted_where_the_residual_is_not_small(noisy_residual):
+    # with a residual tolerance below the injected noise even a stall may not accept the point:
+    # sqrt(1e-20) = 1e-10 < the noise 1e-9, so the corrector fails and the run says why
+    from bifurcation.errors import ConvergenceError
+
+    with pytest.raises(ConvergenceError, match="scaled residual"):
+        _branch(newton_residual_tolerance=1e-20)
