@@ -155,3 +155,29 @@ def test_every_strategy_finds_the_same_bratu_fold():
     assert abs(folds["direct"] - LAMBDA_C) < 2e-3  # P1 on 100 cells: h^2 error ~ 7e-4
     for strategy in ("bordering", "krylov"):
         assert abs(folds[strategy] - folds["direct"]) < 1e-9 * LAMBDA_C
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_granular_state_next_to_its_first_branch_point_against_a_dense_solve(strategy):
+    # The homogeneous granular gas on an interval 1e-3 below its first branch point (the analytic
+    # finite-size spinodal): J is singular to within 2e-5 of its largest singular value there
+    import math
+
+    from forms.parameters import preset
+    from forms.spatial import Domain, finite_size_spinodal, spatial_model
+
+    params, L = preset("fig3"), 25.0
+    f = finite_size_spinodal(params, math.pi / L) - 1e-3
+    model = spatial_model(params, Domain(1, "interval", L, None, 100, 1), f)
+    system = LinearSystem(model.problem, "f", prefix="bif_test_granular_", solver_settings=_settings(strategy))
+    system.residual()
+    system.jacobian()
+    s = Bordered(system)
+    M, rhs = s.dense()
+    n = M.shape[0] - s.k
+    singular = np.linalg.svd(M[:n, :n], compute_uv=False)
+    assert singular[-1] < 1e-4 * singular[0]
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    system.destroy()
