@@ -35,13 +35,13 @@ from bifurcation.continuation import Branch, ContinuationSettings, JsonLines, dr
 from bifurcation.errors import InputError
 from bifurcation.events import Event, TestFunction
 from bifurcation.linear_solvers import LinearSolverSettings, bordered_solver
-from bifurcation.newton import Assembler, State, load_field, same_state
+from bifurcation.newton import AssembledSystem, Assembler, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
 __all__ = ["FoldSystem", "Cusp", "fold_curve"]
 
 
-class FoldSystem:
+class FoldSystem(AssembledSystem):
     """F = 0, G = 0, sigma = 0 in (u, s, lambda) with mu continued; a `newton.BorderedSystem`."""
 
     def __init__(self, problem: BifurcationProblem, free: str, parameter: str, prefix: str = "bif_fold_",
@@ -49,7 +49,7 @@ class FoldSystem:
         if free == parameter:
             raise InputError("a fold curve needs two different parameters")
         self.problem, self.free, self.parameter = problem, free, parameter
-        self.base = Assembler(problem, free, field_weight)
+        self.base = self.assembly = Assembler(problem, free, field_weight)
         self.m0 = problem.n_scalars
         self.m = self.m0 + 1  # scalars seen by the engine: problem's s, then lambda
         self.b = self.base.b
@@ -106,20 +106,6 @@ class FoldSystem:
         self.problem.set_parameter(self.free, state.s[self.m0])
         self.problem.set_parameter(self.parameter, state.p)
 
-    def zero_state(self) -> State:
-        u = self.b.duplicate()
-        u.set(0.0)
-        return State(u, np.zeros(self.m), 0.0)
-
-    def dot(self, a: State, b: State) -> float:
-        return self.base.dot(a, b)
-
-    def norm(self, a: State) -> float:
-        return self.base.norm(a)
-
-    def scalar(self, form) -> float:
-        return self.base.scalar(form)
-
     def scaled_residual(self) -> float:
         """The assembler's scaled residual of (F, G), and sigma against the size of its
         linearised terms (|sigma_u|_1 |v|-like: the row of the Newton system it heads)."""
@@ -127,8 +113,6 @@ class FoldSystem:
             + abs(self.sigma_mu)
         return max(self.base.scaled_residual(), abs(self.sigma) / size if size > 0 else abs(self.sigma))
 
-    def vector(self, vec, form, bc_rows_zero):
-        self.base.vector(vec, form, bc_rows_zero)
 
     def set_borders(self, v: tuple, w: tuple) -> None:
         """Bordering vectors b (~ left null vector w) and c (~ right null vector v), each (Vec, array)."""

@@ -323,6 +323,12 @@ class _Refined:
     """Iterative refinement on the whole bordered residual, shared by the iterative strategies:
     `_correction(r, r_g, transpose)` is the approximate inverse, `_residual` the exact one."""
 
+    def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
+                 settings: LinearSolverSettings = LinearSolverSettings()):
+        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
+        self.cols, self.rows = [], []
+        self.counts, self.seconds = counts, seconds
+
     def _refine(self, f: PETSc.Vec, g: np.ndarray, transpose: bool) -> tuple[PETSc.Vec, np.ndarray]:
         started = time.perf_counter()
         g = np.asarray(g, dtype=float)
@@ -409,13 +415,11 @@ class BorderingSolver(_Refined):
 
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):
-        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
-        self.cols, self.rows = [], []
-        self.counts, self.seconds = counts, seconds
-        comm = J.getComm()
+        super().__init__(J, k, prefix, tdim, counts, seconds, settings)
+        comm = self.J.getComm()
         self.ksp = self._make_ksp()
         self._ksp_T = self._shell_T = self._P_T = None
-        self._shell = PETSc.Mat().createPython(J.getSizes(), _ShiftedJ(self, False), comm=comm)
+        self._shell = PETSc.Mat().createPython(self.J.getSizes(), _ShiftedJ(self, False), comm=comm)
         self._shell.setUp()
         self.W = np.zeros(k)
         self._Z = {}
@@ -545,10 +549,8 @@ class KrylovSolver(_Refined):
 
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):
-        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
-        self.cols, self.rows = [], []
-        self.counts, self.seconds = counts, seconds
-        self.comm = J.getComm()
+        super().__init__(J, k, prefix, tdim, counts, seconds, settings)
+        self.comm = self.J.getComm()
         self.matrix: BorderedMatrix | None = None
         self._ksp = {}  # transpose: KSP
         self._transposed = None  # M^T

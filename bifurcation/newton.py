@@ -34,7 +34,7 @@ from bifurcation import _compat
 from bifurcation.linear_solvers import DENSE_LIMIT, LinearSolverSettings, bordered_solver
 from bifurcation.problem import BifurcationProblem
 
-__all__ = ["State", "BorderedSystem", "Assembler", "LinearSystem", "NewtonResult", "correct", "same_state",
+__all__ = ["State", "BorderedSystem", "Assembler", "AssembledSystem", "LinearSystem", "NewtonResult", "correct", "same_state",
            "load_field", "default_option", "global_scalar", "assemble_into", "DENSE_LIMIT"]
 
 log = logging.getLogger(__name__)
@@ -285,7 +285,35 @@ class Assembler:
             vec.destroy()
 
 
-class LinearSystem:
+class AssembledSystem:
+    """The members a `BorderedSystem` on an `Assembler` (`self.assembly`, m scalar unknowns) shares."""
+
+    assembly: Assembler
+    m: int
+
+    def zero_state(self) -> State:
+        """A State of zeros (its own vectors)."""
+        u = self.assembly.b.duplicate()
+        u.set(0.0)
+        return State(u, np.zeros(self.m), 0.0)
+
+    def dot(self, a: State, b: State) -> float:
+        """Weighted inner product of the extended space (global under MPI)."""
+        return self.assembly.dot(a, b)
+
+    def norm(self, a: State) -> float:
+        return self.assembly.norm(a)
+
+    def scalar(self, form) -> float:
+        """A rank-0 form at the loaded state, summed over ranks (0 for None)."""
+        return self.assembly.scalar(form)
+
+    def vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
+        """A rank-1 form into vec (zero for None), ghost contributions summed; Dirichlet rows zeroed if asked."""
+        self.assembly.vector(vec, form, bc_rows_zero)
+
+
+class LinearSystem(AssembledSystem):
     """F, G and their derivatives at the problem's current values (an `Assembler`), and bordered
     solves with them (the engine's `BorderedSystem`).
 
@@ -326,27 +354,7 @@ class LinearSystem:
         load_field(self.problem, state.u, state.s)
         self.problem.set_parameter(self.parameter, state.p)
 
-    def zero_state(self) -> State:
-        u = self.b.duplicate()
-        u.set(0.0)
-        return State(u, np.zeros(self.m), 0.0)
-
-    def dot(self, a: State, b: State) -> float:
-        """Weighted inner product of the extended space (global under MPI)."""
-        return self.assembly.dot(a, b)
-
-    def norm(self, a: State) -> float:
-        return self.assembly.norm(a)
-
     # -- assembly -------------------------------------------------------------------
-    def scalar(self, form) -> float:
-        """A rank-0 form at the loaded state, summed over ranks (0 for None)."""
-        return self.assembly.scalar(form)
-
-    def vector(self, vec: PETSc.Vec, form, bc_rows_zero: bool) -> None:
-        """A rank-1 form into vec (zero for None), ghost contributions summed; Dirichlet rows zeroed if asked."""
-        self.assembly.vector(vec, form, bc_rows_zero)
-
     def residual(self) -> None:
         """b = F (Dirichlet rows u - g) and G at the loaded state."""
         self.assembly.residual()

@@ -15,6 +15,7 @@ from bifurcation.events import Fold
 from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import LinearSystem
 from studies.bench_bordered import Bordered
+from test_bordered import _error
 from studies.bratu import bratu_problem
 from studies.neumann_bratu import neumann_bratu_problem
 
@@ -37,10 +38,6 @@ def _assembled(strategy, cells=200, lam=0.0, prefix="bif_test_seam_"):
     return system, Bordered(system)
 
 
-def _error(s: Bordered, x, y, expected) -> float:
-    return float(np.linalg.norm(s.gather(x, y) - expected) / np.linalg.norm(expected))
-
-
 @pytest.mark.mpi
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_singular_field_block_against_a_dense_solve(strategy):
@@ -61,19 +58,18 @@ def test_singular_field_block_against_a_dense_solve(strategy):
 @pytest.mark.mpi
 @pytest.mark.parametrize("strategy", ["bordering", "krylov"])
 def test_regular_field_block_and_a_new_state(strategy):
-    # lambda = 1 (J regular, indefinite), then J at another state and another row: each solve
-    # against its own dense matrix
+    # lambda = 1 (J regular, indefinite), then J at another state with another row and
+    # right-hand side: each solve against its own dense matrix
     system, s = _assembled(strategy, cells=150, lam=1.0)
-    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
-    M, rhs = s.dense()
-    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
-    system.problem.set_parameter("lambda", 2.0)
-    system.problem.u.interpolate(lambda x: np.cos(np.pi * x[0]))
-    system.jacobian()
-    other = Bordered(system, seed=7)
-    out = system.solve(other.row, other.f, other.g[:-1], other.g[-1])
-    M, rhs = other.dense()
-    assert _error(other, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    for seed, state in ((1, None), (7, lambda x: np.cos(np.pi * x[0]))):
+        if state is not None:
+            system.problem.set_parameter("lambda", 2.0)
+            system.problem.u.interpolate(state)
+            system.jacobian()
+            s = Bordered(system, seed=seed)
+        out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+        M, rhs = s.dense()
+        assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
     system.destroy()
 
 
@@ -145,8 +141,8 @@ def test_bad_settings_name_the_setting(bad):
         LinearSolverSettings(**bad)
 
 
-@pytest.mark.mpi
 def test_every_strategy_finds_the_same_bratu_fold():
+    # serial only: 70 s on two oversubscribed ranks
     folds = {}
     for strategy in STRATEGIES:
         settings = ContinuationSettings(step=0.2, linear_solver=LinearSolverSettings(strategy))
