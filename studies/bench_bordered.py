@@ -260,11 +260,63 @@ def _line(name: str, entry: dict) -> str:
     return f"    {name:46s} {accuracy}   {entry['ms_factor']:9.2f} ms/factor {entry['ms_solve']:9.3f} ms/solve{steps}"
 
 
+def mumps_controls(cells: int = 400, length: float = 100.0, fillings=(0.6, 0.85), repeats: int = 2) -> dict:
+    """MUMPS's ordering ICNTL(7) (0 AMD, 6 QAMD, 7 MUMPS's automatic choice) and pivot threshold
+    CNTL(1) (0.01, 0.5) on the granular continuation system of a 2D P1 rectangle (`cells` along
+    the length, about 0.6 cells^2 dofs) at homogeneous states: {(f, icntl_7, cntl_1): {"s_first"
+    (analysis and first factorisation), "ms_factor" (numeric, best of repeats), "ms_solve",
+    "residual"}}. Each configuration is a `DirectSolver` under its own prefix, the controls given
+    as options under it (the route a user takes), removed afterwards."""
+    from bifurcation.linear_solvers import DirectSolver
+    from forms.parameters import preset
+    from forms.spatial import Domain, spatial_model
+
+    options = PETSc.Options()
+    results = {}
+    for f in fillings:
+        model = spatial_model(preset("fig3"), Domain(2, "rectangle", length, None, cells, 1), f)
+        system = LinearSystem(model.problem, "f")
+        system.residual()
+        system.jacobian()
+        s = Bordered(system)
+        for icntl_7 in (0, 6, 7):
+            for cntl_1 in (0.01, 0.5):
+                prefix = f"bench_mumps_{icntl_7}_{int(100 * cntl_1)}_"
+                chosen = {f"{prefix}mat_mumps_icntl_7": icntl_7, f"{prefix}mat_mumps_cntl_1": cntl_1}
+                for name, value in chosen.items():
+                    options[name] = value
+                solver = DirectSolver(s.J, s.k, prefix, 2, {"factor": 0, "solve": 0}, {"factor": 0.0, "solve": 0.0})
+                first = _timed(lambda: solver.factor(s.cols, s.rows, s.D), 1)
+                factor = _timed(lambda: solver.factor(s.cols, s.rows, s.D), repeats)
+                x, y = solver.solve(s.f, s.g)
+                solve = _timed(lambda: solver.solve(s.f, s.g)[0].destroy(), repeats)
+                results[(f, icntl_7, cntl_1)] = {"unknowns": s.J.getSize()[0] + s.k, "s_first": first,
+                                                 "ms_factor": 1e3 * factor, "ms_solve": 1e3 * solve,
+                                                 "residual": s.relative_residual(x, y)}
+                x.destroy()
+                solver.destroy()
+                for name in chosen:
+                    options.delValue(name)
+        system.destroy()
+    return results
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cells", type=int, nargs="*", default=[1000, 10000] if os.environ.get("CI") else [1000, 10000, 100000])
     parser.add_argument("--no-2d", action="store_true", help="skip the 2D case (a 150 x 150 square)")
+    parser.add_argument("--mumps", type=int, metavar="CELLS", default=None,
+                        help="instead: MUMPS's ordering and pivot threshold on the granular 2D P1 rectangle "
+                             "with CELLS cells along its length (400: about 1e5 unknowns)")
     args = parser.parse_args(argv)
+    if args.mumps is not None:
+        results = mumps_controls(args.mumps)
+        if io.is_root():
+            for (f, icntl_7, cntl_1), entry in results.items():
+                print(f"f = {f}, {entry['unknowns']} unknowns, ICNTL(7) = {icntl_7}, CNTL(1) = {cntl_1:4}: "
+                      f"first {entry['s_first']:6.2f} s, {entry['ms_factor']:8.1f} ms/factor, "
+                      f"{entry['ms_solve']:6.1f} ms/solve, residual {entry['residual']:.1e}")
+        return results
     cases = [(f"1D P1, {cells} cells", cells, 1, 1) for cells in args.cells]
     cases.append((f"1D P2, {args.cells[0]} cells", args.cells[0], 1, 2))
     if not args.no_2d:
