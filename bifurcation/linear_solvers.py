@@ -577,6 +577,8 @@ class KrylovSolver(_Refined):
         fields = PETSc.IS().createStride(m.n_local, m.start, 1, comm=self.comm)
         border = PETSc.IS().createStride(m.k_local, m.n, 1, comm=self.comm)
         pc.setFieldSplitIS(("0", fields), ("1", border))
+        fields.destroy()  # the PC holds its own references
+        border.destroy()
         ksp.setUp()
         block, schur = pc.getFieldSplitSubKSP()
         block.setType("preonly")
