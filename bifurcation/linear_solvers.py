@@ -67,6 +67,13 @@ WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation 
 # CNTL(1) = 0.5, a stricter pivot threshold than MUMPS's 0.01: with 0.01 the corrector's steps
 #   stalled at a noise floor of ~1e-6 on wide elastic clusters (R = 0, L = 200) and faked a fold;
 #   two steps of iterative refinement (ICNTL(10) = 2) cured it too but cost 10% more.
+# Measured (`python -m studies.bench_bordered --mumps 290`: the granular system on a 2D P1
+#   rectangle, 101387 unknowns, homogeneous f = 0.6 / 0.85, serial, 17 Dec 2026 under a load
+#   average of 10 on 2 cores): analysis and first factorisation 1.9-2.0 s with QAMD (6), 24-38 s
+#   with AMD (0), 92-123 s with MUMPS's automatic choice (7); numeric refactorisations 1.4-1.8 s
+#   and solves 0.19-0.24 s with all three. CNTL(1) = 0.5 costs no more than 0.01 there
+#   (1.45-1.52 s against 1.52-1.75 s per factorisation, within the noise) and leaves a smaller
+#   residual at f = 0.85 (4.3e-13 against 3.1e-12 relative with QAMD; 1e-14 for both at 0.6).
 MUMPS_CONTROLS = {"icntl": {7: 6, 14: 100}, "cntl": {1: 0.5}}
 
 
