@@ -32,10 +32,46 @@ unknown in which the problem is written; the rates (lambda away from zero) do.
   eigenvalue farther from the target than every computed one is not seen, so this count is the
   number of unstable eigenvalues within the window (`window`, the largest computed
   |lambda - target|); it is exact for crossings near zero, which is what branch points are.
+
+Resolution floor. A computed eigenvalue near zero is known only to within what the arithmetic
+resolves, and below that its sign means nothing: such eigenvalues are `marginal`, counted
+neither as unstable nor as stable (`Stability.n_marginal`, `marginal`, `floor`). The floor is a
+first-order a-posteriori bound on the error of each computed pair (lambda, x), ||x|| = 1, with
+y its left eigenvector (A^T y = lambda B^T y):
+
+    floor_i = kappa_i (||r_i|| + eps || |A| |x| + |lambda| |B| |x| ||),
+    kappa_i = ||y|| / |y^T B x|,    r_i = A x - lambda B x (computed explicitly).
+
+(lambda, x) is an exact eigenpair of (A - r x^T, B), and a perturbation E of A moves a simple
+eigenvalue by y^T E x / (y^T B x) to first order: the residual term is the error that remains
+after the Krylov iteration (whether it started warm or not), the eps term the one that no solve
+can remove, the rounding of A's entries (assembly) and of the residual itself (componentwise,
+|A| the matrix of |entries|). kappa_i is the eigenvalue's condition number in the units of
+lambda: for a symmetric pencil y = x and kappa = 1/(x^T B x), so the floor is about eps times
+the largest eigenvalue of the pencil; the non-normality of inhomogeneous states (their scaled
+rows) enters through y. Not the condition number of the factorised matrix: shift-and-invert
+around a near-singular A errs mostly along the eigenvector itself, which harms neither x nor
+lambda (the classical argument for inverse iteration); what it leaves shows in r.
+
+The left vectors are one step of inverse iteration with the transpose of shift-and-invert's
+factorisation, y ~ (A - target B)^{-T} B^T x, made dual to the right vectors (y_i^T B x_j = 0 for
+i != j) among the `candidates`: the pair nearest the target and every pair within
+CANDIDATES x window of it. For those the step converges at once (the contamination by the other
+left vectors is of relative size |lambda_i / lambda_j|); the others lie so far from zero (over
+1e-4 of the window) that they are marginal only if kappa exceeds ~1e8, and get no left vector.
+`Stability.floor` is the largest floor_i of the candidates, and every computed eigenvalue with
+|Re lambda| <= floor is marginal.
+
+With the inertia count, a pivot count near zero is only as exact as the factorisation: it cannot
+tell a 1e-14 eigenvalue's sign either. Where the eigen-solve finds marginal eigenvalues the
+count is taken by Sylvester's law at the shifted matrix [[J + floor M, G_u^T], [G_u, 0]]: its
+negative pivots minus the constraints count the eigenvalues above the floor (one more
+factorisation, only at such points); n_marginal is the computed eigenvalues within the floor.
 """
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -55,6 +91,8 @@ __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
 SYMMETRY_TOLERANCE = 1e-8  # relative: see StabilitySolver._symmetric
+CANDIDATES = 1e-4  # relative to the window: the pairs whose floor is computed (see the module's doc)
+EPSILON = float(np.finfo(float).eps)
 
 
 @dataclass(frozen=True)
@@ -65,8 +103,9 @@ class StabilitySettings:
     target          shift of shift-and-invert
     tolerance       SLEPc's relative tolerance on the eigenpairs
     max_iterations  SLEPc's restarts
-    zero_tolerance  |lambda| below zero_tolerance * (largest computed |lambda|) counts as zero:
-                    neither stable nor unstable (a neutral mode at round-off is not a growth)
+    zero_tolerance  |lambda| below zero_tolerance * (largest computed |lambda|) counts as zero
+                    too, besides the floor (a neutral mode known to be one, which a mesh makes
+                    only nearly neutral): marginal, neither stable nor unstable
     cluster         eigenvalues within cluster * (median computed |lambda|) of each other at a
                     crossing are one multiple eigenvalue (a mesh breaks an O(2) symmetry only
                     slightly, so the pair splits by far less than the spacing of the spectrum)
@@ -105,7 +144,11 @@ class Mode:
 
 @dataclass
 class Stability:
-    """The computed eigenvalues (by descending real part) and what follows from them."""
+    """The computed eigenvalues (by descending real part) and what follows from them.
+
+    n_unstable counts the eigenvalues with Re lambda above the resolution floor, n_marginal those
+    with |Re lambda| at most the floor (see the module's doc): a state with n_unstable == 0 is
+    stable only if it is not `marginal`."""
 
     eigenvalues: np.ndarray
     n_unstable: int
@@ -114,11 +157,18 @@ class Stability:
     modes: list[Mode] = field(default_factory=list)
     seconds: float = 0.0
     iterations: int = 0
+    floor: float = 0.0
+    n_marginal: int = 0
+
+    @property
+    def marginal(self) -> bool:
+        return self.n_marginal > 0
 
     def as_record(self) -> dict:
         return {"eigenvalues_re": [float(v.real) for v in self.eigenvalues],
                 "eigenvalues_im": [float(v.imag) for v in self.eigenvalues],
-                "n_unstable": self.n_unstable, "count": self.count, "window": self.window}
+                "n_unstable": self.n_unstable, "count": self.count, "window": self.window,
+                "floor": self.floor, "n_marginal": self.n_marginal, "marginal": self.marginal}
 
     def destroy(self) -> None:
         for mode in self.modes:
@@ -222,10 +272,12 @@ class StabilitySolver:
 
     # -- the eigen-solve ---------------------------------------------------------------------
     def compute(self, keep_modes: bool = False) -> Stability:
-        """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked)."""
+        """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked),
+        with their resolution floor and the counts it allows (see the module's doc)."""
         self._assemble()
         started = time.perf_counter()
-        inertia = self._inertia_count() if self._symmetric() else None
+        symmetric = self._symmetric()
+        inertia = self._inertia_count() if symmetric else None
         self.eps.setOperators(self.A.mat, self.B.mat)
         if not self._configured:
             self.eps.setDimensions(self.nev)
@@ -251,21 +303,99 @@ class StabilitySolver:
             if not np.all(np.isfinite(values)):
                 raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
             scale = float(np.max(np.abs(values - self.settings.target)))
+            # a cheap test first: the floor is far below zero_tolerance * scale wherever it matters
             unstable = values.real > self.settings.zero_tolerance * scale
             if inertia is None and unstable.all() and self.nev < self.settings.max_nev:
                 self.nev = min(2 * self.nev, self.settings.max_nev)
                 log.info("all %d computed eigenvalues unstable: widening the window to nev = %d", converged, self.nev)
                 continue
             break
+        floor = self._floor(nearest, values, scale)
+        threshold = max(floor, self.settings.zero_tolerance * scale)
+        unstable = values.real > threshold
+        marginal = np.abs(values.real) <= threshold
         order = np.argsort(-values.real, kind="stable")
         pairs = nearest[order]  # SLEPc's indices of the kept pairs
         self._set_hint(pairs)
         modes = [self._mode(i, v) for i, v in zip(pairs, values[order])] if keep_modes else []
         self.counts["restarts"] += self.eps.getIterationNumber()
+        if inertia is not None and marginal.any():
+            inertia = self._inertia_count(threshold)  # the eigenvalues above the floor (see the module's doc)
         seconds = time.perf_counter() - started
         self.seconds["eigen"] += seconds
         n_unstable, count = (int(unstable.sum()), "window") if inertia is None else (inertia, "inertia")
-        return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber())
+        return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber(),
+                         floor, int(marginal.sum()))
+
+    # -- the resolution floor ----------------------------------------------------------------
+    def _absolute(self) -> tuple[PETSc.Mat, PETSc.Mat]:
+        """|A| and |B| (entrywise), of the matrices as last assembled."""
+        out = []
+        for name, source in (("_abs_A", self.A.mat), ("_abs_B", self.B.mat)):
+            target = getattr(self, name, None)
+            if target is None:
+                target = source.duplicate(copy=True)
+                setattr(self, name, target)
+            ai, aj, av = source.getValuesCSR()
+            target.setValuesCSR(ai, aj, np.abs(av))
+            target.assemble()
+            out.append(target)
+        return out[0], out[1]
+
+    def _floor(self, nearest: np.ndarray, values: np.ndarray, scale: float) -> float:
+        """The largest a-posteriori error bound floor_i among the candidate pairs (module's doc)."""
+        comm = self.problem.comm
+        distance = np.abs(values - self.settings.target)
+        closest = int(np.argmin(distance))
+        chosen = [k for k in range(len(values)) if k == closest or distance[k] <= CANDIDATES * scale]
+        A, B = self.A.mat, self.B.mat
+        absA, absB = self._absolute()
+        transposed = self.eps.getST().getKSP().solveTranspose
+        xr, xi = self._vectors()
+        work, other = xr.duplicate(), xr.duplicate()
+
+        def apply(operation, vec):
+            """A real linear operation(in, out) on Vecs applied to a complex local array."""
+            parts = []
+            for part in (vec.real, vec.imag):
+                work.getArray()[:] = part
+                operation(work, other)
+                parts.append(other.getArray(readonly=True).copy())
+            return parts[0] + 1j * parts[1]
+
+        def dot(a, b, conjugate=True):  # conj(a) . b (or a . b) over every rank
+            return complex(comm.allreduce(complex(np.vdot(a, b) if conjugate else np.dot(a, b))))
+
+        X, BX, terms = [], [], []
+        for k in chosen:
+            self.eps.getEigenvector(int(nearest[k]), xr, xi)
+            x = xr.getArray(readonly=True) + 1j * xi.getArray(readonly=True)
+            x = x / math.sqrt(dot(x, x).real)
+            Bx = apply(B.mult, x)
+            residual = apply(A.mult, x) - values[k] * Bx
+            rounding = apply(absA.mult, np.abs(x)).real + abs(values[k]) * apply(absB.mult, np.abs(x)).real
+            terms.append(math.sqrt(dot(residual, residual).real) + EPSILON * math.sqrt(dot(rounding, rounding).real))
+            X.append(x)
+            BX.append(Bx)
+        # one step of inverse iteration with the transpose, (A - target B)^{-T} B^T x, then the
+        # combinations y_i = sum_j C_ji z_j dual to the right vectors, y_i^T B x_l = delta_il (left
+        # vectors of A^T y = lambda B^T y: unconjugated, as complex pairs of a real problem have)
+        Z = [apply(transposed, apply(B.multTranspose, x)) for x in X]
+        for vec in (work, other):
+            vec.destroy()
+        W = np.array([[dot(z, bx, conjugate=False) for bx in BX] for z in Z])  # W[j, l] = z_j^T B x_l
+        try:
+            C = np.linalg.inv(W).T
+        except np.linalg.LinAlgError:
+            raise ConvergenceError("the eigen-solve's left vectors are singular: no resolution floor") from None
+        floors = []
+        for i, term in enumerate(terms):
+            y = sum(C[j, i] * Z[j] for j in range(len(Z)))
+            floors.append(math.sqrt(dot(y, y).real) * term)  # kappa_i = ||y_i||, as y_i^T B x_i = 1
+        floor = float(max(floors))
+        if not math.isfinite(floor):
+            raise ConvergenceError("the eigen-solve's resolution floor is not finite")
+        return floor
 
     def _symmetric(self) -> bool:
         """J symmetric and each border column parallel to its constraint row, to SYMMETRY_TOLERANCE.
@@ -289,9 +419,16 @@ class StabilitySolver:
                 return False
         return True
 
-    def _inertia_count(self) -> int:
-        """Negative pivots of [[J, G_u^T], [G_u, 0]] minus the constraints (see the module's doc)."""
-        K = self.K.update(self.J, self.rows, self.rows)
+    def _inertia_count(self, shift: float = 0.0) -> int:
+        """Negative pivots of [[J + shift M, G_u^T], [G_u, 0]] minus the constraints: the number of
+        eigenvalues above `shift` (see the module's doc)."""
+        J = self.J
+        if shift:
+            J = self.J.duplicate(copy=True)
+            J.axpy(shift, self.M, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        K = self.K.update(J, self.rows, self.rows)
+        if shift:
+            J.destroy()  # the nest keeps its reference until the next update replaces it
         if self._inertia_ksp is None:  # its options set here, where they are read (never, if not symmetric)
             inertia = f"{self.settings.prefix}inertia_"
             default_option(f"{inertia}mat_mumps_icntl_14", 100)
@@ -365,6 +502,9 @@ class StabilitySolver:
 
     def destroy(self) -> None:
         self.eps.destroy()
+        for name in ("_abs_A", "_abs_B"):
+            if getattr(self, name, None) is not None:
+                getattr(self, name).destroy()
         if self._inertia_ksp is not None:
             self._inertia_ksp.destroy()
         self.K.destroy()
