@@ -94,6 +94,14 @@ def _crossing_value(stability: Stability, c_lo: int, band: float) -> float:
     return float(unstable.min()) if unstable.size else math.inf
 
 
+def _overlap(before: Stability, after: Stability) -> bool:
+    """Whether the counts that the two ends allow, n_unstable up to n_unstable + n_marginal, overlap."""
+    if not (before.n_marginal or after.n_marginal):
+        return False
+    return max(before.n_unstable, after.n_unstable) <= min(before.n_unstable + before.n_marginal,
+                                                           after.n_unstable + after.n_marginal)
+
+
 def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stability, after: Stability,
                         index: int, tolerance: float, newton: dict, keep: bool = False) -> BranchPoint:
     """Locate the crossing between the accepted points x (tangent t, stability `before`) and y
@@ -105,7 +113,18 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
     bracketed by corrected states at least `bracket` apart on the arclength (regula falsi on the
     crossing eigenvalue), and the branch point is their secant interpolation: the crossing
     eigenvalue and the state are smooth along the branch, so its error is O(bracket^2), and the
-    difference between linear and quadratic interpolation of the parameter estimates it."""
+    difference between linear and quadratic interpolation of the parameter estimates it.
+
+    Raises ConvergenceError (continuation then reports the change as unlocated, and goes on) where
+    the change may be an eigenvalue entering or leaving the band below the resolution floor
+    rather than crossing zero: the ranges [n_unstable, n_unstable + n_marginal] of the two ends
+    overlap. An eigenvalue that decays below the floor along a branch (the front interaction of a
+    multi-front state) so leaves one such report, not a located branch point, and while it
+    wanders within the floor the count does not change at all."""
+    if _overlap(before, after):
+        raise ConvergenceError(f"the unstable count changes from {before.n_unstable} (+{before.n_marginal} marginal) "
+                               f"to {after.n_unstable} (+{after.n_marginal} marginal): an eigenvalue within the "
+                               f"resolution floor (<= {max(before.floor, after.floor):.2g}), no resolved crossing")
     c_lo = min(before.n_unstable, after.n_unstable)
     zero = lambda stability: CROSSING_BAND * stability.window
     base = system.dot(t, x)

@@ -306,7 +306,10 @@ class ConfirmedStability(StabilitySolver):
     So whenever the count differs from the previous solve's, the state is solved again by a new
     StabilitySolver, and again with nev doubled until two successive windows give the same count;
     the narrower of those two is kept, and its nev used from then on. Disagreements are counted
-    and logged.
+    and logged. Counts exclude marginal eigenvalues (within the resolution floor, see
+    `bifurcation.eigen`), so an eigenvalue that wanders around zero below the floor changes no
+    count; one that enters or leaves the floor's band is confirmed like any other change, and
+    `branch_points.locate_branch_point` declines to call it a crossing.
     """
 
     def __init__(self, problem, settings=None):
