@@ -103,9 +103,9 @@ class StabilitySettings:
     target          shift of shift-and-invert
     tolerance       SLEPc's relative tolerance on the eigenpairs
     max_iterations  SLEPc's restarts
-    zero_tolerance  |lambda| below zero_tolerance * (largest computed |lambda|) counts as zero
-                    too, besides the floor (a neutral mode known to be one, which a mesh makes
-                    only nearly neutral): marginal, neither stable nor unstable
+    zero_tolerance  |Re lambda| up to zero_tolerance * (largest computed |lambda|) is marginal too,
+                    besides the floor: a band for modes known to be neutral that a mesh makes only
+                    nearly so (default 0: the floor alone decides)
     cluster         eigenvalues within cluster * (median computed |lambda|) of each other at a
                     crossing are one multiple eigenvalue (a mesh breaks an O(2) symmetry only
                     slightly, so the pair splits by far less than the spacing of the spectrum)
@@ -117,17 +117,19 @@ class StabilitySettings:
     target: float = 0.0
     tolerance: float = 1e-10
     max_iterations: int = 500
-    zero_tolerance: float = 1e-9
+    zero_tolerance: float = 0.0
     cluster: float = 1e-2
     prefix: str = "bif_eps_"
 
     def __post_init__(self):
         if not (1 <= self.nev <= self.max_nev):
             raise InputError(f"stability setting nev = {self.nev} must lie in [1, max_nev = {self.max_nev}]")
-        for name in ("tolerance", "zero_tolerance", "cluster"):
+        for name in ("tolerance", "cluster"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"stability setting {name} = {value!r} must be a positive number")
+        if not (np.isfinite(self.zero_tolerance) and self.zero_tolerance >= 0):
+            raise InputError(f"stability setting zero_tolerance = {self.zero_tolerance!r} must be a number >= 0")
 
 
 @dataclass
@@ -303,8 +305,7 @@ class StabilitySolver:
             if not np.all(np.isfinite(values)):
                 raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
             scale = float(np.max(np.abs(values - self.settings.target)))
-            # a cheap test first: the floor is far below zero_tolerance * scale wherever it matters
-            unstable = values.real > self.settings.zero_tolerance * scale
+            unstable = values.real > self.settings.zero_tolerance * scale  # the floor only once the window is set
             if inertia is None and unstable.all() and self.nev < self.settings.max_nev:
                 self.nev = min(2 * self.nev, self.settings.max_nev)
                 log.info("all %d computed eigenvalues unstable: widening the window to nev = %d", converged, self.nev)
