@@ -111,6 +111,8 @@ class BorderedMatrix:
         if field is not None:
             field.getArray()[: self.n_local] = array[: self.n_local]
             field.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        if self.k == 0:  # no border: an empty one (a broadcast of None would give a 0-d NaN)
+            return np.zeros(0)
         border = np.array(array[self.n_local:], dtype=float) if self.k_local else None
         return np.asarray(self.comm.tompi4py().bcast(border, root=self.border_owner), dtype=float)
 

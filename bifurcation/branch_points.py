@@ -176,6 +176,9 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         history.append(evaluate(ends[0][0] - bracket if low_first else ends[1][0] + bracket, *ends))
     (sa, fa, xa), (sb, fb, xb) = sorted([a, b], key=lambda item: item[0])
     fa, fb = (_true_value(history, sa), _true_value(history, sb))
+    if not (math.isfinite(fa) and math.isfinite(fb) and fa != fb):
+        raise ConvergenceError(f"branch point location at {system.parameter} = {xa.p:.12g}: the crossing eigenvalue "
+                               f"does not change sign across the bracket ({fa:.3g}, {fb:.3g})")
     weight = fa / (fa - fb)
     state = xa.copy().scale(1.0 - weight).axpy(weight, xb)
     error = _interpolation_error(history, sa + weight * (sb - sa), state.p)

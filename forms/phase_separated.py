@@ -94,9 +94,11 @@ def plateau(point) -> float:
 
 
 def rows(branch) -> list[dict]:
-    """Per point: f, p, eps_min, f_gas, n_unstable (None without stability)."""
+    """Per point: f, p, eps_min, f_gas, n_unstable and marginal (None without stability; marginal: some
+    eigenvalue within the eigen-solve's resolution floor, so that n_unstable == 0 is not stable)."""
     return [{"f": point.parameters["f"], "p": point.functionals["p"], "eps_min": point.observables["eps_min"],
-             "f_gas": plateau(point), "n_unstable": None if point.stability is None else point.stability["n_unstable"]}
+             "f_gas": plateau(point), "n_unstable": None if point.stability is None else point.stability["n_unstable"],
+             "marginal": None if point.stability is None else point.stability.get("marginal")}
             for point in branch.points]
 
 

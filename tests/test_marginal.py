@@ -12,6 +12,7 @@ from dolfinx import fem
 from petsc4py import PETSc
 
 from bifurcation import _compat
+from bifurcation.continuation import ContinuationSettings, continuation
 from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.problem import BifurcationProblem
 from forms import phase_separated as ps
@@ -30,6 +31,46 @@ def _neumann_problem(comm, c):
     constant = fem.Constant(mesh, PETSc.ScalarType(c))
     residual = (ufl.inner(ufl.grad(u), ufl.grad(v)) + constant * u * v) * ufl.dx
     return BifurcationProblem(residual, u, {"c": constant}, mass=w * v * ufl.dx)
+
+
+def _wandering_problem(comm, amplitude):
+    """-u'' + c(p) u with c = -mu_1 + amplitude cos(50 p): lambda_1 = -amplitude cos(50 p) changes
+    sign at p = (pi/2 + k pi)/50, while u = 0 is the solution at every p."""
+    mesh = _compat.interval_mesh(comm, CELLS, LENGTH)
+    V = _compat.function_space(mesh, ("Lagrange", 1))
+    u, v, w = fem.Function(V), ufl.TestFunction(V), ufl.TrialFunction(V)
+    p = fem.Constant(mesh, PETSc.ScalarType(0.0))
+    c = -_discrete_mu(1) + amplitude * ufl.cos(50 * p)
+    residual = (ufl.inner(ufl.grad(u), ufl.grad(v)) + c * u * v) * ufl.dx
+    return BifurcationProblem(residual, u, {"p": p}, mass=w * v * ufl.dx)
+
+
+def _continued(comm, amplitude):
+    problem = _wandering_problem(comm, amplitude)
+    solver = StabilitySolver(problem, StabilitySettings(nev=6))
+    try:
+        return continuation(problem, "p", (0.0, 0.2), ContinuationSettings(step=0.004, max_step=0.004), stability=solver)
+    finally:
+        solver.destroy()
+
+
+@pytest.mark.mpi
+def test_an_eigenvalue_wandering_below_the_floor_makes_no_branch_points(comm):
+    # amplitude 5e-15, below the floor (2e-14) and above the rounding of the computed eigenvalue (3e-15): its computed sign is noise; counted it would give a
+    # branch point at every sign change (three exact ones in [0, 0.2], and the noise's)
+    branch = _continued(comm, 5e-15)
+    assert len(branch.points) > 40
+    assert all(point.stability["marginal"] and point.stability["n_unstable"] == 1 for point in branch.points)
+    assert not branch.branch_points and not branch.unlocated
+
+
+@pytest.mark.mpi
+def test_an_eigenvalue_crossing_above_the_floor_gives_its_analytic_branch_points(comm):
+    branch = _continued(comm, 1e-4)
+    assert not any(point.stability["marginal"] for point in branch.points)
+    expected = [(math.pi / 2 + k * math.pi) / 50 for k in range(3)]
+    assert [round(bp.value, 8) for bp in branch.branch_points] == [round(value, 8) for value in expected]
+    assert not branch.unlocated
 
 
 def _discrete_mu(k):
