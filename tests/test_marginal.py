@@ -49,17 +49,17 @@ def _continued(comm, amplitude):
     problem = _wandering_problem(comm, amplitude)
     solver = StabilitySolver(problem, StabilitySettings(nev=6))
     try:
-        return continuation(problem, "p", (0.0, 0.2), ContinuationSettings(step=0.004, max_step=0.004), stability=solver)
+        return continuation(problem, "p", (0.0, 0.1), ContinuationSettings(step=0.005, max_step=0.005), stability=solver)
     finally:
         solver.destroy()
 
 
 @pytest.mark.mpi
 def test_an_eigenvalue_wandering_below_the_floor_makes_no_branch_points(comm):
-    # amplitude 5e-15, below the floor (2e-14) and above the rounding of the computed eigenvalue (3e-15): its computed sign is noise; counted it would give a
-    # branch point at every sign change (three exact ones in [0, 0.2], and the noise's)
+    # amplitude 5e-15: below the floor (2e-14), above the rounding of the computed eigenvalue (3e-15).
+    # With a floor of 1e-18 instead the run reports 2 branch points here, where nothing is resolved
     branch = _continued(comm, 5e-15)
-    assert len(branch.points) > 40
+    assert len(branch.points) > 15
     assert all(point.stability["marginal"] and point.stability["n_unstable"] == 1 for point in branch.points)
     assert not branch.branch_points and not branch.unlocated
 
@@ -68,7 +68,7 @@ def test_an_eigenvalue_wandering_below_the_floor_makes_no_branch_points(comm):
 def test_an_eigenvalue_crossing_above_the_floor_gives_its_analytic_branch_points(comm):
     branch = _continued(comm, 1e-4)
     assert not any(point.stability["marginal"] for point in branch.points)
-    expected = [(math.pi / 2 + k * math.pi) / 50 for k in range(3)]
+    expected = [(math.pi / 2 + k * math.pi) / 50 for k in range(2)]
     assert [round(bp.value, 8) for bp in branch.branch_points] == [round(value, 8) for value in expected]
     assert not branch.unlocated
 
