@@ -246,6 +246,7 @@ class StabilitySolver:
         self.nev = settings.nev
         self._hint: list[PETSc.Vec] = []
         self._xr, self._xi = None, None
+        self._abs: list[PETSc.Mat] = []  # |A| and |B| for the floor's rounding term
         self._configured = False
         self.counts = {"solves": 0, "restarts": 0}
         self.seconds = {"assemble": 0.0, "eigen": 0.0}
@@ -278,8 +279,7 @@ class StabilitySolver:
         with their resolution floor and the counts it allows (see the module's doc)."""
         self._assemble()
         started = time.perf_counter()
-        symmetric = self._symmetric()
-        inertia = self._inertia_count() if symmetric else None
+        inertia = self._inertia_count() if self._symmetric() else None
         self.eps.setOperators(self.A.mat, self.B.mat)
         if not self._configured:
             self.eps.setDimensions(self.nev)
@@ -321,7 +321,10 @@ class StabilitySolver:
         modes = [self._mode(i, v) for i, v in zip(pairs, values[order])] if keep_modes else []
         self.counts["restarts"] += self.eps.getIterationNumber()
         if inertia is not None and marginal.any():
-            inertia = self._inertia_count(threshold)  # the eigenvalues above the floor (see the module's doc)
+            # the eigenvalues above the floor (see the module's doc); a shift by a mass that is not
+            # symmetric would break the symmetric factorisation: the window's count then
+            symmetric_mass = self.M.isSymmetric(SYMMETRY_TOLERANCE * self.M.norm(PETSc.NormType.INFINITY))
+            inertia = self._inertia_count(threshold) if symmetric_mass else None
         seconds = time.perf_counter() - started
         self.seconds["eigen"] += seconds
         n_unstable, count = (int(unstable.sum()), "window") if inertia is None else (inertia, "inertia")
@@ -329,19 +332,16 @@ class StabilitySolver:
                          floor, int(marginal.sum()))
 
     # -- the resolution floor ----------------------------------------------------------------
-    def _absolute(self) -> tuple[PETSc.Mat, PETSc.Mat]:
-        """|A| and |B| (entrywise), of the matrices as last assembled."""
-        out = []
-        for name, source in (("_abs_A", self.A.mat), ("_abs_B", self.B.mat)):
-            target = getattr(self, name, None)
-            if target is None:
-                target = source.duplicate(copy=True)
-                setattr(self, name, target)
+    def _absolute(self) -> list[PETSc.Mat]:
+        """[|A|, |B|] (entrywise), of the matrices as last assembled."""
+        sources = (self.A.mat, self.B.mat)
+        if not self._abs:
+            self._abs = [source.duplicate(copy=True) for source in sources]
+        for source, target in zip(sources, self._abs):
             ai, aj, av = source.getValuesCSR()
             target.setValuesCSR(ai, aj, np.abs(av))
             target.assemble()
-            out.append(target)
-        return out[0], out[1]
+        return self._abs
 
     def _floor(self, nearest: np.ndarray, values: np.ndarray, scale: float) -> float:
         """The largest a-posteriori error bound floor_i among the candidate pairs (module's doc)."""
@@ -503,9 +503,8 @@ class StabilitySolver:
 
     def destroy(self) -> None:
         self.eps.destroy()
-        for name in ("_abs_A", "_abs_B"):
-            if getattr(self, name, None) is not None:
-                getattr(self, name).destroy()
+        for matrix in self._abs:
+            matrix.destroy()
         if self._inertia_ksp is not None:
             self._inertia_ksp.destroy()
         self.K.destroy()
