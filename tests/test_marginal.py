@@ -102,7 +102,8 @@ def test_an_eigenvalue_below_the_floor_is_marginal_never_stable(comm, delta):
     stability = _spectrum(comm, -mu1 + delta)
     assert 1e-15 < stability.floor < 1e-11
     assert stability.marginal and stability.n_marginal == 1
-    assert stability.n_unstable == 1
+    # counted by inertia at J + floor M: the eigenvalues above the floor, whatever the pivot of lambda_1
+    assert stability.count == "inertia" and stability.n_unstable == 1
     # the floor bounds the error of the computed eigenvalue: here the whole of it
     assert abs(_nearest(stability, -delta) + delta) <= stability.floor
     assert record_keys(stability) >= {"floor", "n_marginal", "marginal"}
