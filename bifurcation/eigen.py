@@ -58,9 +58,12 @@ factorisation, y ~ (A - target B)^{-T} B^T x, made dual to the right vectors (y_
 i != j) among the `candidates`: the pair nearest the target and every pair within
 CANDIDATES x window of it. For those the step converges at once (the contamination by the other
 left vectors is of relative size |lambda_i / lambda_j|); the others lie so far from zero (over
-1e-4 of the window) that they are marginal only if kappa exceeds ~1e8, and get no left vector.
+1e-4 of the window, where floors are ~1e-13 against windows of order one) that only a condition
+number some 1e9 times the candidates' would make them marginal, and get no left vector.
 `Stability.floor` is the largest floor_i of the candidates, and every computed eigenvalue with
-|Re lambda| <= floor is marginal.
+|Re lambda| <= max(floor, zero_tolerance x window) is marginal. The cost, a few products and one
+transposed solve per candidate and |A| refreshed: 48 ms per solve instead of 37 ms on a two-front
+state of 800 P1 cells (KLU), 2.17 s instead of 1.90 s on a 17473-dof P2 rectangle (MUMPS).
 
 With the inertia count, a pivot count near zero is only as exact as the factorisation: it cannot
 tell a 1e-14 eigenvalue's sign either. Where the eigen-solve finds marginal eigenvalues the
