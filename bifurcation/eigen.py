@@ -32,10 +32,49 @@ unknown in which the problem is written; the rates (lambda away from zero) do.
   eigenvalue farther from the target than every computed one is not seen, so this count is the
   number of unstable eigenvalues within the window (`window`, the largest computed
   |lambda - target|); it is exact for crossings near zero, which is what branch points are.
+
+Resolution floor. A computed eigenvalue near zero is known only to within what the arithmetic
+resolves, and below that its sign means nothing: such eigenvalues are `marginal`, counted
+neither as unstable nor as stable (`Stability.n_marginal`, `marginal`, `floor`). The floor is a
+first-order a-posteriori bound on the error of each computed pair (lambda, x), ||x|| = 1, with
+y its left eigenvector (A^T y = lambda B^T y):
+
+    floor_i = kappa_i (||r_i|| + eps || |A| |x| + |lambda| |B| |x| ||),
+    kappa_i = ||y|| / |y^T B x|,    r_i = A x - lambda B x (computed explicitly).
+
+(lambda, x) is an exact eigenpair of (A - r x^T, B), and a perturbation E of A moves a simple
+eigenvalue by y^T E x / (y^T B x) to first order: the residual term is the error that remains
+after the Krylov iteration (whether it started warm or not), the eps term the one that no solve
+can remove, the rounding of A's entries (assembly) and of the residual itself (componentwise,
+|A| the matrix of |entries|). kappa_i is the eigenvalue's condition number in the units of
+lambda: for a symmetric pencil y = x and kappa = 1/(x^T B x), so the floor is about eps times
+the largest eigenvalue of the pencil; the non-normality of inhomogeneous states (their scaled
+rows) enters through y. Not the condition number of the factorised matrix: shift-and-invert
+around a near-singular A errs mostly along the eigenvector itself, which harms neither x nor
+lambda (the classical argument for inverse iteration); what it leaves shows in r.
+
+The left vectors are one step of inverse iteration with the transpose of shift-and-invert's
+factorisation, y ~ (A - target B)^{-T} B^T x, made dual to the right vectors (y_i^T B x_j = 0 for
+i != j) among the `candidates`: the pair nearest the target and every pair within
+CANDIDATES x window of it. For those the step converges at once (the contamination by the other
+left vectors is of relative size |lambda_i / lambda_j|); the others lie so far from zero (over
+1e-4 of the window, where floors are ~1e-13 against windows of order one) that only a condition
+number some 1e9 times the candidates' would make them marginal, and get no left vector.
+`Stability.floor` is the largest floor_i of the candidates, and every computed eigenvalue with
+|Re lambda| <= max(floor, zero_tolerance x window) is marginal. The cost, a few products and one
+transposed solve per candidate and |A| refreshed: 48 ms per solve instead of 37 ms on a two-front
+state of 800 P1 cells (KLU), 2.17 s instead of 1.90 s on a 17473-dof P2 rectangle (MUMPS).
+
+With the inertia count, a pivot count near zero is only as exact as the factorisation: it cannot
+tell a 1e-14 eigenvalue's sign either. Where the eigen-solve finds marginal eigenvalues the
+count is taken by Sylvester's law at the shifted matrix [[J + floor M, G_u^T], [G_u, 0]]: its
+negative pivots minus the constraints count the eigenvalues above the floor (one more
+factorisation, only at such points); n_marginal is the computed eigenvalues within the floor.
 """
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -55,6 +94,8 @@ __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
 SYMMETRY_TOLERANCE = 1e-8  # relative: see StabilitySolver._symmetric
+CANDIDATES = 1e-4  # relative to the window: the pairs whose floor is computed (see the module's doc)
+EPSILON = float(np.finfo(float).eps)
 
 
 @dataclass(frozen=True)
@@ -65,8 +106,9 @@ class StabilitySettings:
     target          shift of shift-and-invert
     tolerance       SLEPc's relative tolerance on the eigenpairs
     max_iterations  SLEPc's restarts
-    zero_tolerance  |lambda| below zero_tolerance * (largest computed |lambda|) counts as zero:
-                    neither stable nor unstable (a neutral mode at round-off is not a growth)
+    zero_tolerance  |Re lambda| up to zero_tolerance * (largest computed |lambda|) is marginal too,
+                    besides the floor: a band for modes known to be neutral that a mesh makes only
+                    nearly so (default 0: the floor alone decides)
     cluster         eigenvalues within cluster * (median computed |lambda|) of each other at a
                     crossing are one multiple eigenvalue (a mesh breaks an O(2) symmetry only
                     slightly, so the pair splits by far less than the spacing of the spectrum)
@@ -78,17 +120,19 @@ class StabilitySettings:
     target: float = 0.0
     tolerance: float = 1e-10
     max_iterations: int = 500
-    zero_tolerance: float = 1e-9
+    zero_tolerance: float = 0.0
     cluster: float = 1e-2
     prefix: str = "bif_eps_"
 
     def __post_init__(self):
         if not (1 <= self.nev <= self.max_nev):
             raise InputError(f"stability setting nev = {self.nev} must lie in [1, max_nev = {self.max_nev}]")
-        for name in ("tolerance", "zero_tolerance", "cluster"):
+        for name in ("tolerance", "cluster"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"stability setting {name} = {value!r} must be a positive number")
+        if not (np.isfinite(self.zero_tolerance) and self.zero_tolerance >= 0):
+            raise InputError(f"stability setting zero_tolerance = {self.zero_tolerance!r} must be a number >= 0")
 
 
 @dataclass
@@ -105,7 +149,11 @@ class Mode:
 
 @dataclass
 class Stability:
-    """The computed eigenvalues (by descending real part) and what follows from them."""
+    """The computed eigenvalues (by descending real part) and what follows from them.
+
+    n_unstable counts the eigenvalues with Re lambda above the resolution floor, n_marginal those
+    with |Re lambda| at most the floor (see the module's doc): a state with n_unstable == 0 is
+    stable only if it is not `marginal`."""
 
     eigenvalues: np.ndarray
     n_unstable: int
@@ -114,11 +162,18 @@ class Stability:
     modes: list[Mode] = field(default_factory=list)
     seconds: float = 0.0
     iterations: int = 0
+    floor: float = 0.0
+    n_marginal: int = 0
+
+    @property
+    def marginal(self) -> bool:
+        return self.n_marginal > 0
 
     def as_record(self) -> dict:
         return {"eigenvalues_re": [float(v.real) for v in self.eigenvalues],
                 "eigenvalues_im": [float(v.imag) for v in self.eigenvalues],
-                "n_unstable": self.n_unstable, "count": self.count, "window": self.window}
+                "n_unstable": self.n_unstable, "count": self.count, "window": self.window,
+                "floor": self.floor, "n_marginal": self.n_marginal, "marginal": self.marginal}
 
     def destroy(self) -> None:
         for mode in self.modes:
@@ -194,6 +249,7 @@ class StabilitySolver:
         self.nev = settings.nev
         self._hint: list[PETSc.Vec] = []
         self._xr, self._xi = None, None
+        self._abs: list[PETSc.Mat] = []  # |A| and |B| for the floor's rounding term
         self._configured = False
         self.counts = {"solves": 0, "restarts": 0}
         self.seconds = {"assemble": 0.0, "eigen": 0.0}
@@ -222,7 +278,8 @@ class StabilitySolver:
 
     # -- the eigen-solve ---------------------------------------------------------------------
     def compute(self, keep_modes: bool = False) -> Stability:
-        """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked)."""
+        """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked),
+        with their resolution floor and the counts it allows (see the module's doc)."""
         self._assemble()
         started = time.perf_counter()
         inertia = self._inertia_count() if self._symmetric() else None
@@ -251,21 +308,98 @@ class StabilitySolver:
             if not np.all(np.isfinite(values)):
                 raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
             scale = float(np.max(np.abs(values - self.settings.target)))
-            unstable = values.real > self.settings.zero_tolerance * scale
+            unstable = values.real > self.settings.zero_tolerance * scale  # the floor only once the window is set
             if inertia is None and unstable.all() and self.nev < self.settings.max_nev:
                 self.nev = min(2 * self.nev, self.settings.max_nev)
                 log.info("all %d computed eigenvalues unstable: widening the window to nev = %d", converged, self.nev)
                 continue
             break
+        floor = self._floor(nearest, values, scale)
+        threshold = max(floor, self.settings.zero_tolerance * scale)
+        unstable = values.real > threshold
+        marginal = np.abs(values.real) <= threshold
         order = np.argsort(-values.real, kind="stable")
         pairs = nearest[order]  # SLEPc's indices of the kept pairs
         self._set_hint(pairs)
         modes = [self._mode(i, v) for i, v in zip(pairs, values[order])] if keep_modes else []
         self.counts["restarts"] += self.eps.getIterationNumber()
+        if inertia is not None and marginal.any():
+            # the eigenvalues above the floor (see the module's doc); a shift by a mass that is not
+            # symmetric would break the symmetric factorisation: the window's count then
+            symmetric_mass = self.M.isSymmetric(SYMMETRY_TOLERANCE * self.M.norm(PETSc.NormType.INFINITY))
+            inertia = self._inertia_count(threshold) if symmetric_mass else None
         seconds = time.perf_counter() - started
         self.seconds["eigen"] += seconds
         n_unstable, count = (int(unstable.sum()), "window") if inertia is None else (inertia, "inertia")
-        return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber())
+        return Stability(values[order], n_unstable, scale, count, modes, seconds, self.eps.getIterationNumber(),
+                         floor, int(marginal.sum()))
+
+    # -- the resolution floor ----------------------------------------------------------------
+    def _absolute(self) -> list[PETSc.Mat]:
+        """[|A|, |B|] (entrywise), of the matrices as last assembled."""
+        sources = (self.A.mat, self.B.mat)
+        if not self._abs:
+            self._abs = [source.duplicate(copy=True) for source in sources]
+        for source, target in zip(sources, self._abs):
+            ai, aj, av = source.getValuesCSR()
+            target.setValuesCSR(ai, aj, np.abs(av))
+            target.assemble()
+        return self._abs
+
+    def _floor(self, nearest: np.ndarray, values: np.ndarray, scale: float) -> float:
+        """The largest a-posteriori error bound floor_i among the candidate pairs (module's doc)."""
+        comm = self.problem.comm
+        distance = np.abs(values - self.settings.target)
+        closest = int(np.argmin(distance))
+        chosen = [k for k in range(len(values)) if k == closest or distance[k] <= CANDIDATES * scale]
+        A, B = self.A.mat, self.B.mat
+        absA, absB = self._absolute()
+        transposed = self.eps.getST().getKSP().solveTranspose
+        xr, xi = self._vectors()
+        work, other = xr.duplicate(), xr.duplicate()
+
+        def apply(operation, vec):
+            """A real linear operation(in, out) on Vecs applied to a complex local array."""
+            parts = []
+            for part in (vec.real, vec.imag):
+                work.getArray()[:] = part
+                operation(work, other)
+                parts.append(other.getArray(readonly=True).copy())
+            return parts[0] + 1j * parts[1]
+
+        def dot(a, b, conjugate=True):  # conj(a) . b (or a . b) over every rank
+            return complex(comm.allreduce(complex(np.vdot(a, b) if conjugate else np.dot(a, b))))
+
+        X, BX, terms = [], [], []
+        for k in chosen:
+            self.eps.getEigenvector(int(nearest[k]), xr, xi)
+            x = xr.getArray(readonly=True) + 1j * xi.getArray(readonly=True)
+            x = x / math.sqrt(dot(x, x).real)
+            Bx = apply(B.mult, x)
+            residual = apply(A.mult, x) - values[k] * Bx
+            rounding = apply(absA.mult, np.abs(x)).real + abs(values[k]) * apply(absB.mult, np.abs(x)).real
+            terms.append(math.sqrt(dot(residual, residual).real) + EPSILON * math.sqrt(dot(rounding, rounding).real))
+            X.append(x)
+            BX.append(Bx)
+        # one step of inverse iteration with the transpose, (A - target B)^{-T} B^T x, then the
+        # combinations y_i = sum_j C_ji z_j dual to the right vectors, y_i^T B x_l = delta_il (left
+        # vectors of A^T y = lambda B^T y: unconjugated, as complex pairs of a real problem have)
+        Z = [apply(transposed, apply(B.multTranspose, x)) for x in X]
+        for vec in (work, other):
+            vec.destroy()
+        W = np.array([[dot(z, bx, conjugate=False) for bx in BX] for z in Z])  # W[j, l] = z_j^T B x_l
+        try:
+            C = np.linalg.inv(W).T
+        except np.linalg.LinAlgError:
+            raise ConvergenceError("the eigen-solve's left vectors are singular: no resolution floor") from None
+        floors = []
+        for i, term in enumerate(terms):
+            y = sum(C[j, i] * Z[j] for j in range(len(Z)))
+            floors.append(math.sqrt(dot(y, y).real) * term)  # kappa_i = ||y_i||, as y_i^T B x_i = 1
+        floor = float(max(floors))
+        if not math.isfinite(floor):
+            raise ConvergenceError("the eigen-solve's resolution floor is not finite")
+        return floor
 
     def _symmetric(self) -> bool:
         """J symmetric and each border column parallel to its constraint row, to SYMMETRY_TOLERANCE.
@@ -289,9 +423,16 @@ class StabilitySolver:
                 return False
         return True
 
-    def _inertia_count(self) -> int:
-        """Negative pivots of [[J, G_u^T], [G_u, 0]] minus the constraints (see the module's doc)."""
-        K = self.K.update(self.J, self.rows, self.rows)
+    def _inertia_count(self, shift: float = 0.0) -> int:
+        """Negative pivots of [[J + shift M, G_u^T], [G_u, 0]] minus the constraints: the number of
+        eigenvalues above `shift` (see the module's doc)."""
+        J = self.J
+        if shift:
+            J = self.J.duplicate(copy=True)
+            J.axpy(shift, self.M, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        K = self.K.update(J, self.rows, self.rows)
+        if shift:
+            J.destroy()  # the nest keeps its reference until the next update replaces it
         if self._inertia_ksp is None:  # its options set here, where they are read (never, if not symmetric)
             inertia = f"{self.settings.prefix}inertia_"
             default_option(f"{inertia}mat_mumps_icntl_14", 100)
@@ -365,6 +506,8 @@ class StabilitySolver:
 
     def destroy(self) -> None:
         self.eps.destroy()
+        for matrix in self._abs:
+            matrix.destroy()
         if self._inertia_ksp is not None:
             self._inertia_ksp.destroy()
         self.K.destroy()
