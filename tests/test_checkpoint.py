@@ -26,28 +26,43 @@ def _run(*args, check=True):
     return done
 
 
-def test_killed_branches_run_resumes_to_the_uninterrupted_result(tmp_path):
-    whole = tmp_path / "whole"
-    _run(*BRANCHES, "--out", str(whole))
-    expected = json.loads((whole / "branches.json").read_text())
-    assert len(expected["homogeneous"]["f"]) > 30 and expected["bifurcations"]
-
-    killed = tmp_path / "killed"
-    process = subprocess.Popen(_command(*BRANCHES, "--out", str(killed)), cwd=ROOT, env=run_env(),
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300
-    # killed after the first branch point: the resumed run must switch there from what the checkpoint kept
-    stream_file = killed / "branches.jsonl"
-    while (not stream_file.exists() or '"type": "branch_point"' not in stream_file.read_text()) \
-            and process.poll() is None and time.monotonic() < deadline:
+def _kill_when(arguments, ready, timeout=300):
+    """Start the command and SIGKILL it as soon as ready() holds; fails if it ended first."""
+    process = subprocess.Popen(_command(*arguments), cwd=ROOT, env=run_env(), stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout
+    while not ready() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     assert process.poll() is None, "the run ended before it could be killed"
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    assert not (killed / "branches.json").exists()
-    before = (killed / "checkpoint" / "checkpoint.json").read_text()
-    assert json.loads(before)["branch"]["points"]  # what was written before the kill is whole
 
+
+def _lines(path, kind):
+    if not path.exists():
+        return 0
+    return sum(f'"type": "{kind}"' in line for line in path.read_text().splitlines())
+
+
+def test_a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result(tmp_path):
+    whole = tmp_path / "whole"
+    _run(*BRANCHES, "--out", str(whole))
+    expected = json.loads((whole / "branches.json").read_text())
+    assert len(expected["homogeneous"]["f"]) > 30 and len(expected["bifurcations"]) > 3
+    assert len(expected["branches"]) == 2
+
+    killed = tmp_path / "killed"
+    stream = killed / "branches.jsonl"
+    halves = [killed / "switched_0_0_plus.jsonl", killed / "switched_0_0_minus.jsonl"]
+    # killed on the homogeneous branch after one branch point, after three, then in each switched
+    # half: every run but the first resumes the one before it
+    moments = [lambda: _lines(stream, "branch_point") >= 1, lambda: _lines(stream, "branch_point") >= 3,
+               lambda: _lines(halves[0], "point") >= 20, lambda: _lines(halves[1], "point") >= 20]
+    for number, ready in enumerate(moments):
+        arguments = [*BRANCHES, "--out", str(killed)] if number == 0 else [*BRANCHES, "--resume", str(killed)]
+        _kill_when(arguments, ready)
+        assert not (killed / "branches.json").exists()
+        assert json.loads((killed / "checkpoint" / "checkpoint.json").read_text())["branch"]["points"]
     _run(*BRANCHES, "--resume", str(killed))
     resumed = json.loads((killed / "branches.json").read_text())
     for key in ("f", "p"):
@@ -56,12 +71,15 @@ def test_killed_branches_run_resumes_to_the_uninterrupted_result(tmp_path):
     assert [b["kind"] for b in resumed["bifurcations"]] == [b["kind"] for b in expected["bifurcations"]]
     assert np.allclose([b["f"] for b in resumed["bifurcations"]], [b["f"] for b in expected["bifurcations"]],
                        rtol=0, atol=1e-10)
-    assert len(resumed["branches"]) == len(expected["branches"]) == 2  # switched from the restored branch point
+    assert [b["k"] for b in resumed["bifurcations"]] == pytest.approx([b["k"] for b in expected["bifurcations"]])
+    assert len(resumed["branches"]) == len(expected["branches"])
     for again, once in zip(resumed["branches"], expected["branches"]):
-        assert np.allclose(again["p"], once["p"], rtol=1e-8) and again["folds"] and once["folds"]
-        assert abs(again["folds"][0]["f"] - once["folds"][0]["f"]) < 1e-9
-    stream = [json.loads(line) for line in (killed / "branches.jsonl").read_text().splitlines()]
-    assert sum(record["type"] == "point" for record in stream) == len(expected["homogeneous"]["f"])
+        assert len(again["f"]) == len(once["f"]) and again["n_unstable"] == once["n_unstable"]
+        assert np.allclose(again["f"], once["f"], rtol=0, atol=1e-9) and np.allclose(again["p"], once["p"], rtol=1e-8)
+        assert [fold["f"] for fold in again["folds"]] == pytest.approx([fold["f"] for fold in once["folds"]], abs=1e-9)
+    assert _lines(stream, "point") == len(expected["homogeneous"]["f"])
+    for half, once in zip(halves, expected["branches"]):
+        assert _lines(half, "point") == len(once["f"])  # each stream rewritten from its checkpoint, then continued
 
 
 def test_a_run_stopped_by_max_steps_goes_on_with_resume(tmp_path):

@@ -207,8 +207,12 @@ def profiles(result: BranchesResult, preset: str | None = None):
     drawn with its mirror image: the whole disk's symmetric state)."""
     from matplotlib.figure import Figure
 
-    groups = [group for group in mirror_groups(result) if result.followed[group[0]].profiles]
-    branches = [result.followed[group[0]] for group in groups]
+    # a member of a pair may have no profiles (a branch resumed from its checkpoint after it ended
+    # keeps no states): the pair is shown by the member that has them
+    shown = [(group, next(i for i in group if result.followed[i].profiles)) for group in mirror_groups(result)
+             if any(result.followed[i].profiles for i in group)]
+    groups = [group for group, _ in shown]
+    branches = [result.followed[i] for _, i in shown]
     line = all(_is_line(x) for b in branches for _, x, _ in b.profiles)
     if line:
         figure = Figure(figsize=(10.0, 2.9 * len(groups)), layout="constrained")
@@ -218,8 +222,8 @@ def profiles(result: BranchesResult, preset: str | None = None):
         figure = Figure(figsize=(3.3 * columns, 2.9 * 2 * len(groups)), layout="constrained")
         grid = figure.subplots(2 * len(groups), columns, squeeze=False)
     mirrored = result.domain.shape == "half-disk"
-    for row, (group, branch) in enumerate(zip(groups, branches)):
-        title = _label(result, group) + (f"; shown: branch {group[0]}" if len(group) > 1 else "")
+    for row, ((group, index), branch) in enumerate(zip(shown, branches)):
+        title = _label(result, group) + (f"; shown: branch {index}" if len(group) > 1 else "")
         if line:
             _profile_lines(grid[row], branch, title, result.binodal)
         else:
