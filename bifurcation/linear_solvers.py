@@ -50,6 +50,7 @@ from bifurcation.bordered import BorderedMatrix
 from bifurcation.errors import InputError
 
 __all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
+           "FallbackSolver",
            "bordered_solver", "default_solver", "MUMPS_CONTROLS", "DENSE_LIMIT", "STRATEGIES"]
 
 log = logging.getLogger(__name__)
@@ -90,6 +91,10 @@ class LinearSolverSettings:
                      1e-10; the refinement makes up the rest); -<prefix>ksp_rtol overrides it
     max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
     max_refinements  bordering, krylov: refinement steps per solve beyond the first (default 10)
+    fallback         bordering, krylov: where a solve fails (GMRES breaking down on an indefinite J
+                     deep in the unstable range, seen on the granular gas past its spinodal), solve
+                     that system by the direct strategy instead, logged and counted
+                     (counts["fallbacks"]), if its factorisation fits in memory; default True
     """
 
     strategy: str = "direct"
@@ -98,6 +103,7 @@ class LinearSolverSettings:
     max_iterations: int = 1000
     max_refinements: int = 10
     shift: float = 1e-4
+    fallback: bool = True
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -138,7 +144,60 @@ def bordered_solver(settings: LinearSolverSettings, J: PETSc.Mat, k: int, prefix
     kind = {"direct": DirectSolver, "bordering": BorderingSolver, "krylov": KrylovSolver}[settings.strategy]
     if dense:
         kind = DirectSolver
-    return kind(J, k, prefix, tdim, counts, seconds, settings)
+    solver = kind(J, k, prefix, tdim, counts, seconds, settings)
+    if kind is DirectSolver or not settings.fallback:
+        return solver
+    return FallbackSolver(solver, lambda: DirectSolver(J, k, prefix + "fallback_", tdim, counts, seconds,
+                                                       LinearSolverSettings()), J)
+
+
+class FallbackSolver:
+    """An iterative bordered solver whose failed solves are done again by a direct factorisation of
+    the same system (made at the first failure after each `factor`), where that fits in memory:
+    never a silent wrong answer, and the run goes on. Each fallback is logged and counted."""
+
+    def __init__(self, primary, make_direct, J: PETSc.Mat):
+        self.primary, self._make_direct, self.J = primary, make_direct, J
+        self.ksp, self.counts, self.seconds = primary.ksp, primary.counts, primary.seconds
+        self._direct = None
+        self._system = None  # (cols, rows, D) of the last factor
+        self._direct_current = False
+
+    def factor(self, cols, rows, D: np.ndarray) -> None:
+        self.primary.factor(cols, rows, D)
+        self._system = (list(cols), list(rows), np.array(D, dtype=float))
+        self._direct_current = False
+
+    def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
+        try:
+            return self.primary.solve(f, g, transpose)
+        except np.linalg.LinAlgError as error:
+            self._check_memory(error)
+            first = self.counts.get("fallbacks", 0) == 0
+            self.counts["fallbacks"] = self.counts.get("fallbacks", 0) + 1
+            (log.warning if first else log.info)("iterative bordered solve failed (%s): solved by direct factorisation "
+                                                 "instead (fallback %d)", error, self.counts["fallbacks"])
+        if self._direct is None:
+            self._direct = self._make_direct()
+        if not self._direct_current:
+            self._direct.factor(*self._system)
+            self._direct_current = True
+        return self._direct.solve(f, g, transpose)
+
+    def _check_memory(self, error) -> None:
+        from bifurcation.resources import available_bytes, estimated_bytes
+
+        n = self.J.getSize()[0]
+        need = estimated_bytes(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().size)
+        have = available_bytes()
+        if have is not None and need > have:
+            raise np.linalg.LinAlgError(f"{error}; a direct factorisation to fall back on would need an estimated "
+                                        f"{need / 1e9:.3g} GB, more than the {have / 1e9:.3g} GB available") from None
+
+    def destroy(self) -> None:
+        self.primary.destroy()
+        if self._direct is not None:
+            self._direct.destroy()
 
 
 def default_solver(comm, tdim: int) -> dict:

@@ -34,12 +34,13 @@ from forms.parameters import ModelParameters, ParameterError
 if TYPE_CHECKING:  # forms.spatial loads dolfinx, which the command line imports only to run
     from forms.spatial import Domain
 
-__all__ = ["BranchesSettings", "BranchesResult", "HomogeneousPoint", "HomogeneousBranchPoint", "SwitchedFold",
+__all__ = ["BranchesSettings", "BranchesResult", "linear_solver", "SOLVERS", "HomogeneousPoint", "HomogeneousBranchPoint", "SwitchedFold",
            "SwitchedBranchResult", "branches", "to_json", "describe", "STREAM"]
 
 log = logging.getLogger(__name__)
 STREAM = "branches.jsonl"
 SwitchAt = Union[None, str, tuple]
+SOLVERS = ("auto", "direct", "iterative")
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,12 @@ class BranchesSettings:
                       None (the first; on the whole disk the first axisymmetric one), "all", or indices
     switch_stop       the switched branches are followed in f up to switch_stop
     switch_low        and down to switch_low (None: the lower of f_start and f_stop)
+    solver            the corrector's bordered solves: "direct" (the whole bordered matrix factorised
+                      by MUMPS), "iterative" (GMRES with hypre BoomerAMG on J inside a deflated block
+                      elimination with refinement, `bifurcation.linear_solvers`), or "auto": direct
+                      while its factorisation fits in memory, iterative beyond (measured on a P1
+                      rectangle, 108,481 unknowns, one loaded core: a direct solve 1.5 s, an iterative
+                      one 2.7 s; the direct solver is the faster one wherever it fits)
     """
 
     f_start: float = 0.5
@@ -65,6 +72,7 @@ class BranchesSettings:
     switch_at: SwitchAt = None
     switch_stop: float = 0.97
     switch_low: float | None = None
+    solver: str = "auto"
 
     def __post_init__(self):
         fillings = [("--f-start", self.f_start), ("--f-stop", self.f_stop), ("--switch-stop", self.switch_stop)]
@@ -82,6 +90,8 @@ class BranchesSettings:
         for option, value in (("--max-steps", self.max_steps), ("--nev", self.nev)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"{option} {value!r} is outside the allowed range: an integer >= 1")
+        if self.solver not in SOLVERS:
+            raise InputError(f"--solver {self.solver!r} is not one of {', '.join(SOLVERS)}")
         if self.switch_at is not None and self.switch_at != "all":
             indices = tuple(self.switch_at)
             if not indices or any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in indices):
@@ -250,8 +260,11 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
         if on_point is not None:
             on_point(point)
 
+    solves = linear_solver(settings, domain, comm)
+    log.info("bordered solves: %s", solves.strategy)
     continuation_settings = ContinuationSettings(step=min(settings.step, 0.02), max_step=settings.step,
-                                                 max_steps=settings.max_steps, direction=settings.direction)
+                                                 max_steps=settings.max_steps, direction=settings.direction,
+                                                 linear_solver=solves)
     setup = time.perf_counter() - started
     branch = continuation(problem, "f", (settings.f_start, settings.f_stop), continuation_settings, stability=solver,
                           stream=None if out is None else out / STREAM, on_point=accepted, keep_event_states=True,
@@ -267,7 +280,7 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
         series.close()
     solver.destroy()
     switched_started = time.perf_counter()
-    switched, folds = _switched_branches(settings, model, branch, points, out, fields, checkpoint)
+    switched, folds = _switched_branches(settings, model, branch, points, out, fields, checkpoint, solves)
     switched_seconds = time.perf_counter() - switched_started
     for bp in branch.branch_points:
         bp.destroy()
@@ -363,13 +376,17 @@ def _chosen(settings: BranchesSettings, model, points: list[HomogeneousBranchPoi
 
 
 def _switched_branches(settings: BranchesSettings, model, branch, points: list[HomogeneousBranchPoint], out,
-                       fields: dict, checkpoint=None) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
+                       fields: dict, checkpoint=None, solves=None) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
     """Switch at the chosen branch points and follow every new branch; their results and their folds.
     With the homogeneous branch's `checkpoint`, each switched branch checkpoints below it (and
     resumes from there)."""
     if not settings.switch or not points:
         return [], []
-    from forms.phase_separated import follow
+    from dataclasses import replace
+
+    from forms.phase_separated import CONTINUATION, follow
+
+    continued = CONTINUATION if solves is None else replace(CONTINUATION, linear_solver=solves)
 
     results, folds = [], []
     for at in _chosen(settings, model, points):
@@ -390,7 +407,8 @@ def _switched_branches(settings: BranchesSettings, model, branch, points: list[H
         try:
             checkpoints = None if checkpoint is None else (
                 lambda direction, sign, at=at: checkpoint.child(f"switched_{at}_{direction}_{'plus' if sign > 0 else 'minus'}"))
-            followed = follow(model, point, (low, high), keep_states=True, stream=stream, checkpoints=checkpoints)
+            followed = follow(model, point, (low, high), continued, keep_states=True, stream=stream,
+                              checkpoints=checkpoints)
         except ConvergenceError as error:
             # the homogeneous branch and its branch points stand; the failure is reported, not hidden
             log.warning("switching failed: %s", error)
@@ -468,6 +486,19 @@ def _profiles(model, phase, out, index: int) -> tuple[list, str | None]:
 
 
 CELLS_PER_WAVELENGTH = 10  # fewer, and P1's k^2 of a mode is off by more than 3 % ((k h)^2/12)
+
+
+def linear_solver(settings: BranchesSettings, domain: Domain, comm=None):
+    """The `bifurcation.linear_solvers.LinearSolverSettings` that settings.solver names on `domain`."""
+    from bifurcation.linear_solvers import LinearSolverSettings
+    from bifurcation.resources import available_bytes, estimated_bytes
+
+    choice = settings.solver
+    if choice == "auto":
+        have = available_bytes()
+        need = estimated_bytes(domain.estimated_unknowns(), domain.nonzeros_per_row, 1 if comm is None else comm.size)
+        choice = "iterative" if have is not None and need > have else "direct"
+    return LinearSolverSettings("bordering" if choice == "iterative" else "direct")
 
 
 def _check_resolution(params, domain: Domain, settings: BranchesSettings) -> None:

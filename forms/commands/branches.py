@@ -8,7 +8,7 @@ import argparse
 from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
-from forms.branches import STREAM, BranchesSettings, branches, describe, to_json
+from forms.branches import SOLVERS, STREAM, BranchesSettings, branches, describe, to_json
 from forms.commands.granular import add_model_options, model_from_args
 
 __all__ = ["COMMANDS"]
@@ -41,6 +41,10 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help=f"at most N steps (default {DEFAULTS.max_steps})")
     group.add_argument("--nev", type=count(1), default=DEFAULTS.nev, metavar="K",
                        help=f"eigenvalues computed nearest zero at every point (default {DEFAULTS.nev})")
+    group.add_argument("--solver", choices=SOLVERS, default=DEFAULTS.solver,
+                       help="the corrector's linear solves: direct (MUMPS on the whole bordered matrix), iterative "
+                            "(GMRES + hypre BoomerAMG with deflated block elimination), auto: direct while it "
+                            f"fits in memory (default {DEFAULTS.solver})")
     group = parser.add_argument_group("phase-separated branches")
     group.add_argument("--no-switch", action="store_true",
                        help="stop after the homogeneous branch (default: switch at its first branch point)")
@@ -87,7 +91,7 @@ def _settings(args: argparse.Namespace) -> BranchesSettings:
                             nev=args.nev, switch=not args.no_switch,
                             switch_at=None if args.switch_at is None else
                             ("all" if args.switch_at == "all" else tuple(args.switch_at)),
-                            switch_stop=args.switch_stop, switch_low=args.switch_low)
+                            switch_stop=args.switch_stop, switch_low=args.switch_low, solver=args.solver)
 
 
 def _run(args: argparse.Namespace) -> Report:
