@@ -114,6 +114,8 @@ class HomogeneousPoint:
     newton_iterations: int
     stability: dict  # the stability record of the point (n_unstable, count, eigenvalues_re, ...)
     observables: dict  # eps_min, eps_max: the smallest and largest zeta - 1 on the mesh
+    newton_reason: str = "converged"  # or "stalled: ..." (accepted at the solve's round-off floor)
+    newton_residual: float = 0.0  # the scaled residual Newton accepted
 
 
 @dataclass
@@ -271,7 +273,7 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
                           checkpoint=checkpoint)
     homogeneous = [HomogeneousPoint(p.parameters["f"], p.functionals["p"], p.stability["n_unstable"],
                                     tuple(p.stability["eigenvalues_re"]), p.newton_iterations, p.stability,
-                                    p.observables)
+                                    p.observables, p.newton_reason, p.newton_residual)
                    for p in branch.points]
     neumann = domain.neumann_modes(max(8, 2 * len(branch.branch_points)))
     points = [_branch_point(model, index, bp, neumann) for index, bp in enumerate(branch.branch_points)]
@@ -441,7 +443,8 @@ def _record(phase, at: int) -> dict:
         if not math.isfinite(attempt["departure"]):
             attempt["departure"] = None
     rows = record.pop("points")
-    record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable")})
+    record.update({key: [row[key] for row in rows] for key in ("f", "p", "eps_min", "f_gas", "n_unstable", "marginal",
+                                                                "floor", "newton_reason", "newton_residual")})
     record["from_branch_point"] = at
     record["timing"] = _split(phase.branch.seconds)
     record["newton_iterations"] = sum(accepted.newton_iterations for accepted in phase.branch.points)
@@ -561,7 +564,10 @@ def to_json(result: BranchesResult, preset: str | None = None) -> dict:
     return {
         "homogeneous": {"f": [p.f for p in h], "p": [p.p for p in h], "n_unstable": [p.n_unstable for p in h],
                         "count": [p.stability["count"] for p in h], "eigenvalues": [list(p.eigenvalues) for p in h],
-                        "newton_iterations": [p.newton_iterations for p in h]},
+                        "newton_iterations": [p.newton_iterations for p in h],
+                        "marginal": [p.stability.get("marginal") for p in h],
+                        "floor": [p.stability.get("floor") for p in h],
+                        "newton_reason": [p.newton_reason for p in h], "newton_residual": [p.newton_residual for p in h]},
         "bifurcations": [*(bp.as_dict() for bp in result.branch_points), *(fold.as_dict() for fold in result.folds)],
         "branches": [b.record for b in result.switched],
         "binodal": result.binodal,

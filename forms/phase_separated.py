@@ -94,11 +94,14 @@ def plateau(point) -> float:
 
 
 def rows(branch) -> list[dict]:
-    """Per point: f, p, eps_min, f_gas, n_unstable and marginal (None without stability; marginal: some
-    eigenvalue within the eigen-solve's resolution floor, so that n_unstable == 0 is not stable)."""
+    """Per point: f, p, eps_min, f_gas, n_unstable, marginal and floor (None without stability;
+    marginal: some eigenvalue within the eigen-solve's resolution floor, so that n_unstable == 0 is
+    not stable), and how Newton accepted the point (newton_reason, newton_residual)."""
     return [{"f": point.parameters["f"], "p": point.functionals["p"], "eps_min": point.observables["eps_min"],
              "f_gas": plateau(point), "n_unstable": None if point.stability is None else point.stability["n_unstable"],
-             "marginal": None if point.stability is None else point.stability.get("marginal")}
+             "marginal": None if point.stability is None else point.stability.get("marginal"),
+             "floor": None if point.stability is None else point.stability.get("floor"),
+             "newton_reason": point.newton_reason, "newton_residual": point.newton_residual}
             for point in branch.points]
 
 

@@ -132,6 +132,13 @@ def _summary(result) -> str:
                      f"smallest zeta - 1 = {min(b['eps_min']):.3g}")
     if result.binodal and result.switched:
         lines.append(f"  area rule at this Gamma: P* = {result.binodal['P']:.10g}, f_gas = {result.binodal['f_gas']:.10g}")
+    followed = [r.record for r in result.followed]
+    stalled = sum(p.newton_reason != "converged" for p in h) + sum(
+        reason != "converged" for b in followed for reason in b["newton_reason"])
+    marginal = sum(bool(p.stability.get("marginal")) for p in h) + sum(bool(m) for b in followed for m in b["marginal"])
+    total = len(h) + sum(len(b["f"]) for b in followed)
+    lines.append(f"  of {total} points: {stalled} accepted by Newton at a stall (round-off floor), {marginal} marginal "
+                 "(an eigenvalue within the eigen-solve's resolution floor: neither stable nor unstable)")
     return "\n".join(lines)
 
 
