@@ -38,11 +38,13 @@ from bifurcation.linear_solvers import LinearSolverSettings, bordered_solver
 from bifurcation.newton import Assembler, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
-__all__ = ["FoldSystem", "Cusp", "fold_curve"]
+__all__ = ["FoldSystem", "BranchPointSystem", "Cusp", "fold_curve", "branch_point_curve"]
 
 
 class FoldSystem:
     """F = 0, G = 0, sigma = 0 in (u, s, lambda) with mu continued; a `newton.BorderedSystem`."""
+
+    extra_unknowns = 0  # scalar unknowns after lambda (a subclass's), each with one more equation
 
     def __init__(self, problem: BifurcationProblem, free: str, parameter: str, prefix: str = "bif_fold_",
                  field_weight: float = 1.0, solver_settings: LinearSolverSettings = LinearSolverSettings()):
@@ -51,7 +53,7 @@ class FoldSystem:
         self.problem, self.free, self.parameter = problem, free, parameter
         self.base = Assembler(problem, free, field_weight)
         self.m0 = problem.n_scalars
-        self.m = self.m0 + 1  # scalars seen by the engine: problem's s, then lambda
+        self.m = self.m0 + 1 + self.extra_unknowns  # scalars seen by the engine: problem's s, lambda, extras
         self.b = self.base.b
         self.weight = self.base.weight
         self.counts, self.seconds = self.base.counts, self.base.seconds
@@ -71,7 +73,7 @@ class FoldSystem:
         # [A b; c^T 0] (k = m0 + 1) and the Newton system in (u, s, lambda, mu) (k = m0 + 2), both on base.A
         self.null_solver, self.newton_solver = (
             bordered_solver(solver_settings, self.base.A, k, prefix, self.base.tdim, self.counts, self.seconds)
-            for k in (self.m0 + 1, self.m0 + 2))
+            for k in (self.m0 + 1, self.m0 + 2 + self.extra_unknowns))
         self._row_u = self.b.duplicate()
         self._row: State | None = None
 
@@ -195,33 +197,110 @@ class FoldSystem:
         v, v_s = self.v
         return self.sigma_u.dot(v) + float(self.sigma_s @ v_s)
 
+    def _newton_borders(self, row: State) -> tuple[list, list, np.ndarray]:
+        """The border columns, rows and D of the Newton system in (u, s, lambda, mu) with the arclength row."""
+        base, m0 = self.base, self.m0
+        k = m0 + 2
+        D = np.zeros((k, k))
+        D[:m0, : m0 + 1] = base.D
+        D[:m0, m0 + 1] = self.D_mu
+        D[m0, :m0] = self.sigma_s
+        D[m0, m0] = self.sigma_free
+        D[m0, m0 + 1] = self.sigma_mu
+        D[m0 + 1, : m0 + 1] = row.s
+        D[m0 + 1, m0 + 1] = row.p
+        return [*base.cols, self.col_mu], [*base.G_u, self.sigma_u, self._row_u], D
+
     def solve(self, row: State, f, g, h: float = 0.0, with_parameter: bool = True) -> State:
         """The Newton/tangent system of (F, G, sigma, arclength) in (u, s, lambda, mu) (always with mu)."""
-        base, m0 = self.base, self.m0
         if self._row is None or not same_state(self._row, row, self.problem.comm):
             row.u.copy(self._row_u)
             self._row_u.scale(self.weight)
-            k = m0 + 2
-            D = np.zeros((k, k))
-            D[:m0, : m0 + 1] = base.D
-            D[:m0, m0 + 1] = self.D_mu
-            D[m0, :m0] = self.sigma_s
-            D[m0, m0] = self.sigma_free
-            D[m0, m0 + 1] = self.sigma_mu
-            D[m0 + 1, : m0 + 1] = row.s
-            D[m0 + 1, m0 + 1] = row.p
-            self.newton_solver.factor([*base.cols, self.col_mu], [*base.G_u, self.sigma_u, self._row_u], D)
+            self.newton_solver.factor(*self._newton_borders(row))
             if self._row is not None:
                 self._row.destroy()
             self._row = row.copy()
         x, y = self.newton_solver.solve(f, np.append(g, h))
-        return State(x, y[: m0 + 1], y[m0 + 1])
+        return State(x, y[: self.m], y[self.m])
 
     def destroy(self) -> None:
         for solver in (self.null_solver, self.newton_solver):
             solver.destroy()
         self._row_u.destroy()
         self.base.destroy()
+
+
+class BranchPointSystem(FoldSystem):
+    """Moore's system for a symmetry-breaking branch point, continued in mu; a `newton.BorderedSystem`.
+
+    At a pitchfork of a Z2-symmetric problem the fold system is singular: its kernel is the
+    antisymmetric null vector v itself (sigma_u . v = -w^T A_uu[v, v] vanishes by the symmetry).
+    The regular system adds an unknown xi and one equation,
+
+        F(u, s; lambda, mu) + xi psi = 0,   G = 0,   sigma = 0,   <phi, u - u_0> = 0,
+
+    in (u, s, lambda, xi), State.s = (s, lambda, xi). psi (~ the left null vector w) is not in the
+    range of A, so xi takes up the one direction F misses; phi (~ v) pins the antisymmetric part of
+    u, the kernel's direction. At a solution w^T F = 0 for a symmetric u, so xi = 0 there: the
+    solutions are the branch points of the symmetric branch. psi, phi and u_0 are fixed for the
+    whole curve (`set_symmetry`); the borders b, c of sigma follow the null vectors as in the fold system.
+    """
+
+    extra_unknowns = 1
+
+    def __init__(self, problem: BifurcationProblem, free: str, parameter: str, prefix: str = "bif_fold_",
+                 field_weight: float = 1.0, solver_settings: LinearSolverSettings = LinearSolverSettings()):
+        super().__init__(problem, free, parameter, prefix, field_weight, solver_settings)
+        self.xi = 0.0
+        self.psi, self.phi = self.b.duplicate(), self.b.duplicate()
+        self.phase0 = 0.0
+
+    def set_symmetry(self, psi: PETSc.Vec, phi: PETSc.Vec, u0: PETSc.Vec) -> None:
+        """The fixed direction psi of xi and the phase row phi (normalised copies), the phase's origin u0."""
+        for source, target in ((psi, self.psi), (phi, self.phi)):
+            source.copy(target)
+            target.scale(1.0 / target.norm())
+        self.phase0 = self.phi.dot(u0)
+
+    def state(self) -> State:
+        x = super().state()
+        x.s = np.append(x.s, self.xi)
+        return x
+
+    def load(self, state: State) -> None:
+        super().load(State(state.u, state.s[: self.m0 + 1], state.p))
+        self.xi = float(state.s[self.m0 + 1])
+
+    def residual(self) -> None:
+        """F + xi psi, G, sigma and the phase at the loaded state."""
+        super().residual()
+        self.b.axpy(self.xi, self.psi)
+        self.phase = self.phi.dot(self.problem.x) - self.phase0
+        self.G = np.append(self.G, self.phase)
+
+    def scaled_residual(self) -> float:
+        """The fold system's, and the phase against |phi|_1 (1 + |u|_inf)."""
+        size = self.phi.norm(PETSc.NormType.N1) * (1.0 + self.problem.x.norm(PETSc.NormType.INFINITY))
+        return max(super().scaled_residual(), abs(self.phase) / size)
+
+    def _newton_borders(self, row: State) -> tuple[list, list, np.ndarray]:
+        """Columns [F_s, F_lambda, psi, F_mu], rows [G_u, sigma_u, phi, arclength]."""
+        base, m0 = self.base, self.m0
+        k = m0 + 3
+        D = np.zeros((k, k))
+        D[:m0, : m0 + 1] = base.D
+        D[:m0, m0 + 2] = self.D_mu
+        D[m0, :m0] = self.sigma_s
+        D[m0, m0] = self.sigma_free
+        D[m0, m0 + 2] = self.sigma_mu
+        D[m0 + 2, : m0 + 2] = row.s
+        D[m0 + 2, m0 + 2] = row.p
+        return [*base.cols, self.psi, self.col_mu], [*base.G_u, self.sigma_u, self.phi, self._row_u], D
+
+    def destroy(self) -> None:
+        self.psi.destroy()
+        self.phi.destroy()
+        super().destroy()
 
 
 def Cusp(kind: str = "cusp", noise: float = 1e-8) -> TestFunction:
@@ -251,3 +330,35 @@ def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds:
     system.load(x)
     return drive(system, Branch(parameter), (lo, hi), settings, list(events if events is not None else [Cusp()]),
                  JsonLines(stream), False)
+
+
+def branch_point_curve(problem: BifurcationProblem, point, parameter: str, bounds: tuple[float, float],
+                       settings: ContinuationSettings = ContinuationSettings(prefix="bif_fold_"), events=None,
+                       stream=None) -> Branch:
+    """Continue the symmetry-breaking branch point `point` (a `branch_points.BranchPoint` of a
+    symmetric branch, located with keep_event_states=True, its kernel simple) in `parameter`
+    within bounds, by `BranchPointSystem`.
+
+    The branch point's own parameter (point.parameter) becomes an unknown; the returned Branch
+    has one point per branch point on the curve (parameters hold both values; the scalar `xi`
+    is not reported: it is zero to round-off) and the events of `events` (default none).
+    """
+    if point.state is None or not point.modes:
+        raise InputError("the branch point must be located with keep_event_states=True")
+    if point.multiplicity != 1:
+        raise InputError(f"a branch-point curve needs a simple kernel; this one has multiplicity {point.multiplicity}")
+    lo, hi = float(min(bounds)), float(max(bounds))
+    mu0 = problem.get_parameter(parameter)
+    if not lo <= mu0 <= hi:
+        raise InputError(f"start value {parameter} = {mu0:g} outside the branch-point-curve range [{lo:g}, {hi:g}]")
+    system = BranchPointSystem(problem, point.parameter, parameter, settings.prefix, settings.field_weight,
+                               settings.linear_solver)
+    mode = point.modes[0]
+    x = State(point.state.u.copy(), np.append(point.state.s, [point.state.p, 0.0]), mu0)
+    system.set_borders((mode.u, mode.s), (mode.u, mode.s))
+    system.set_symmetry(mode.u, mode.u, x.u)
+    system.load(x)
+    system.residual()  # the null vectors there: w fixes psi, v the phase row
+    system.set_symmetry(system.w[0], system.v[0], x.u)
+    system.accepted()
+    return drive(system, Branch(parameter), (lo, hi), settings, list(events or []), JsonLines(stream), False)

@@ -1,0 +1,204 @@
+"""The phase diagram of a finite box from the PDE: the finite-size spinodal and binodal in (Gamma, f).
+
+On the interval [0, L] the homogeneous branch loses stability at its first branch point, the
+mode cos(pi x/L): a pitchfork, by the mirror symmetry x -> L - x. Its curve in (Gamma, f) is
+the finite-size spinodal, continued by Moore's system (`bifurcation.fold_curve.branch_point_curve`,
+f free, Gamma continued). The cluster branch switched there is subcritical: it turns at a fold,
+below which no cluster exists in the box. That fold's curve is the finite-size binodal,
+continued by the minimally augmented fold system (`bifurcation.fold_curve.fold_curve`). Both
+tend to the bulk curves (`forms.homogeneous.spinodal`, `forms.area_rule.binodal`) as L grows.
+
+Both curves are started at one Gamma inside [gamma_min, gamma_max] and continued each way to
+the bounds; they are sampled on a grid of Gamma values, each located on the curve as an event
+(the regula falsi of `bifurcation.events.locate`, to 1e-10 in Gamma), so the box's curves and
+the bulk's share their abscissae. Codimension-2 points: cusps of the fold curve (`Cusp`).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from bifurcation.continuation import ContinuationSettings
+from bifurcation.eigen import StabilitySolver
+from bifurcation.errors import ConvergenceError, InputError
+from bifurcation.events import Fold, TestFunction
+from bifurcation.fold_curve import Cusp, branch_point_curve, fold_curve
+from bifurcation.switching import switch
+from forms import phase_separated as ps
+from forms.area_rule import binodal
+from forms.homogeneous import spinodal
+from forms.parameters import ModelParameters
+from forms.spatial import Domain, spatial_model
+
+__all__ = ["FiniteSizeSettings", "FiniteSizeDiagram", "finite_size_diagram", "gamma_grid"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FiniteSizeSettings:
+    """The Gamma range and its sampling, the curves' continuation steps (in the weighted arclength)."""
+
+    gamma_min: float = 0.7
+    gamma_max: float = 1.1
+    points: int = 21  # Gamma values of the grid, both ends included
+    step: float = 0.02
+    max_step: float = 0.05
+    max_steps: int = 400
+    spinodal: bool = True
+    binodal: bool = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.gamma_min) and math.isfinite(self.gamma_max) and self.gamma_min < self.gamma_max):
+            raise InputError(f"--gamma-min {self.gamma_min!r} and --gamma-max {self.gamma_max!r}: "
+                             "need finite values with gamma-min < gamma-max")
+        if not 3 <= self.points <= 10000:
+            raise InputError(f"--points {self.points!r} is outside the allowed range: 3 <= points <= 10000")
+
+
+@dataclass
+class FiniteSizeDiagram:
+    """The curves on the grid (`gamma` lists the located Gamma values; NaN where a curve has no point)."""
+
+    domain: Domain
+    gamma: np.ndarray
+    spinodal: dict  # gamma, f, p (lists)
+    binodal: dict
+    bulk: dict  # gamma, spinodal, binodal (f of the 0D curves)
+    codim2: list[dict] = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+
+    def as_json(self) -> dict:
+        d = self.domain
+        return {"domain": {"dim": d.dim, "shape": d.shape, "length": d.length, "cells": d.cells, "degree": d.degree},
+                "spinodal": self.spinodal, "binodal": self.binodal, "bulk": self.bulk, "codim2": self.codim2,
+                "timing": self.timing}
+
+
+def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:
+    """The grid of Gamma values and the start of the curves: the midpoint of the grid's middle
+    interval (a start on a grid value would hide that value's sign change from the events)."""
+    grid = np.linspace(settings.gamma_min, settings.gamma_max, settings.points)
+    middle = (settings.points - 1) // 2
+    return grid, 0.5 * (grid[middle] + grid[middle + 1])
+
+
+def _crossing(value: float) -> TestFunction:
+    return TestFunction("gamma", lambda system, state, t: state.p - value, f"gamma - {value!r}")
+
+
+def _sample(curves, grid: np.ndarray) -> dict:
+    """{gamma, f, p} at the grid: located crossings inside, the curves' end points on the bounds."""
+    found = {}
+    for curve in curves:
+        for event in curve.events_of("gamma"):
+            index = int(np.argmin(np.abs(grid - event.value)))
+            found[index] = (event.value, event.record["parameters"]["f"], event.record["functionals"]["p"])
+        for point in curve.points:
+            hits = np.nonzero(grid == point.parameters["gamma"])[0]
+            if hits.size:
+                found[int(hits[0])] = (point.parameters["gamma"], point.parameters["f"], point.functionals["p"])
+    rows = [found.get(i, (float(g), math.nan, math.nan)) for i, g in enumerate(grid)]
+    return {"gamma": [r[0] for r in rows], "f": [r[1] for r in rows], "p": [r[2] for r in rows]}
+
+
+def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem):
+    """The curve continued from start_gamma up to gamma_max and down to gamma_min (two Branches)."""
+    curves = []
+    for direction in (1, -1):
+        problem.set_parameter("gamma", start_gamma)
+        cont = ContinuationSettings(step=settings.step, max_step=settings.max_step, max_steps=settings.max_steps,
+                                    direction=direction, prefix="bif_fold_")
+        curves.append(run(cont))
+    return curves
+
+
+def _bulk(params: ModelParameters, gamma) -> dict:
+    def safe(compute):
+        try:
+            return float(compute())
+        except (InputError, ConvergenceError):
+            return math.nan
+    return {"gamma": [float(g) for g in gamma],
+            "spinodal": [safe(lambda: spinodal(params, g).f[0]) for g in gamma],
+            "binodal": [safe(lambda: binodal(params, g).f_gas[0]) for g in gamma]}
+
+
+def finite_size_diagram(params: ModelParameters, domain: Domain, settings: FiniteSizeSettings = FiniteSizeSettings(),
+                        comm=None) -> FiniteSizeDiagram:
+    """Both curves on `domain` (1D: the interval) over the Gamma grid of `settings`; returns the diagram.
+
+    At the start Gamma: the homogeneous branch is continued in f from 0.005 below the bulk
+    spinodal to its first branch point (the unstable count 0 -> 1, a pitchfork), whose curve is
+    then continued; the cluster branch switched there (sign +1: the cluster at x = 0; the other
+    sign is its mirror image) is followed down to its first fold, whose curve is continued.
+    Raises ConvergenceError if the first branch point is not a simple pitchfork of the first
+    mode, or the switched branch has no fold (a supercritical pitchfork at the start Gamma).
+    """
+    if domain.dim != 1:
+        raise InputError("the finite-size diagram is computed on the interval (--dim 1)")
+    grid, start_gamma = gamma_grid(settings)
+    timing, clock = {}, time.perf_counter()
+    bulk_start = float(spinodal(params, start_gamma).f[0])
+    if not math.isfinite(bulk_start):
+        raise InputError(f"no bulk spinodal at the start Gamma = {start_gamma:g}: raise --gamma-min")
+    start = bulk_start - 0.005
+    model = spatial_model(params, domain, start, start_gamma, comm=comm)
+    problem = model.problem
+    stability = StabilitySolver(problem, ps.STABILITY)
+    try:
+        _, point = ps.first_branch_point(model, (start, start + 0.1), stability)
+    finally:
+        stability.destroy()
+    if (point.count_before, point.count_after, point.kind) != (0, 1, "pitchfork"):
+        raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is a {point.kind} with the unstable "
+                               f"count {point.count_before} -> {point.count_after}, not the first mode's pitchfork")
+    timing["branch_point_s"] = time.perf_counter() - clock
+    crossings = [_crossing(g) for g in grid]
+    counts = {}
+    result = FiniteSizeDiagram(domain, grid, {}, {}, _bulk(params, grid), timing=timing, counts=counts)
+
+    def tally(curves, name):
+        counts[name] = {key: sum(c.counts.get(key, 0) for c in curves) for key in ("assemble_J", "factor", "solve")}
+        counts[name]["points"] = sum(len(c.points) for c in curves)
+
+    if settings.spinodal:
+        clock = time.perf_counter()
+        curves = _both_ways(lambda cont: branch_point_curve(problem, point, "gamma", (grid[0], grid[-1]), cont,
+                                                            events=crossings), start_gamma, settings, problem)
+        result.spinodal = _sample(curves, grid)
+        tally(curves, "spinodal")
+        timing["spinodal_s"] = time.perf_counter() - clock
+    if settings.binodal:
+        clock = time.perf_counter()
+        problem.set_parameter("gamma", start_gamma)
+        settings_switch = replace(ps.SWITCH, signs=(1,))
+        (switched,) = switch(problem, point, (0.5 * start, point.value + 0.01), ps.CONTINUATION, settings_switch,
+                             events=[Fold()], keep_event_states=True, directions=(0,))
+        folds = switched.branch.events_of("fold")
+        if not folds:
+            raise ConvergenceError(f"the cluster branch switched at f = {point.value:.10g}, Gamma = {start_gamma:g} "
+                                   f"has no fold (a supercritical pitchfork): no finite-size binodal there")
+        fold = folds[0]
+        timing["switch_s"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        curves = _both_ways(lambda cont: fold_curve(problem, fold, "gamma", (grid[0], grid[-1]), cont,
+                                                    events=[*crossings, Cusp()]), start_gamma, settings, problem)
+        result.binodal = _sample(curves, grid)
+        tally(curves, "binodal")
+        for curve in curves:
+            for event in curve.events_of("cusp"):
+                result.codim2.append({"kind": "cusp", "curve": "binodal", "gamma": event.record["parameters"]["gamma"],
+                                      "f": event.record["parameters"]["f"], "p": event.record["functionals"]["p"]})
+            if curve.stop_reason != "parameter bound":
+                log.info("fold curve stopped at Gamma = %.10g: %s", curve.points[-1].parameters["gamma"],
+                         curve.stop_reason)
+        timing["binodal_s"] = time.perf_counter() - clock
+        fold.state.destroy()
+    timing["total_s"] = sum(timing.values())
+    return result
