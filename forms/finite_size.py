@@ -32,9 +32,9 @@ from forms import phase_separated as ps
 from forms.area_rule import binodal
 from forms.homogeneous import spinodal
 from forms.parameters import ModelParameters
-from forms.spatial import Domain, spatial_model
+from forms.spatial import Domain, SpatialModel, finite_size_spinodal, spatial_model
 
-__all__ = ["FiniteSizeSettings", "FiniteSizeDiagram", "finite_size_diagram", "gamma_grid"]
+__all__ = ["FiniteSizeSettings", "FiniteSizeDiagram", "finite_size_diagram", "first_pitchfork", "gamma_grid"]
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +129,24 @@ def _bulk(params: ModelParameters, gamma) -> dict:
             "binodal": [safe(lambda: binodal(params, g).f_gas[0]) for g in gamma]}
 
 
+def first_pitchfork(model: SpatialModel, start: float):
+    """The first branch point of the homogeneous branch of `model` on the interval, continued in f
+    from `start` (below the finite-size spinodal) to halfway to the second mode's branch point
+    (the dispersion relation's: nothing beyond is needed); returns the `BranchPoint`, its state
+    and kernel kept. Raises ConvergenceError unless it is the first mode's pitchfork (0 -> 1 unstable)."""
+    params, gamma = model.params, model.problem.get_parameter("gamma")
+    first, second = (finite_size_spinodal(params, n * math.pi / model.domain.length, gamma) for n in (1, 2))
+    stability = StabilitySolver(model.problem, ps.STABILITY)
+    try:
+        _, point = ps.first_branch_point(model, (start, 0.5 * (first + second)), stability)
+    finally:
+        stability.destroy()
+    if (point.count_before, point.count_after, point.kind) != (0, 1, "pitchfork"):
+        raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is a {point.kind} with the unstable "
+                               f"count {point.count_before} -> {point.count_after}, not the first mode's pitchfork")
+    return point
+
+
 def finite_size_diagram(params: ModelParameters, domain: Domain, settings: FiniteSizeSettings = FiniteSizeSettings(),
                         comm=None) -> FiniteSizeDiagram:
     """Both curves on `domain` (1D: the interval) over the Gamma grid of `settings`; returns the diagram.
@@ -150,14 +168,7 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
     start = bulk_start - 0.005
     model = spatial_model(params, domain, start, start_gamma, comm=comm)
     problem = model.problem
-    stability = StabilitySolver(problem, ps.STABILITY)
-    try:
-        _, point = ps.first_branch_point(model, (start, start + 0.1), stability)
-    finally:
-        stability.destroy()
-    if (point.count_before, point.count_after, point.kind) != (0, 1, "pitchfork"):
-        raise ConvergenceError(f"the first branch point at f = {point.value:.10g} is a {point.kind} with the unstable "
-                               f"count {point.count_before} -> {point.count_after}, not the first mode's pitchfork")
+    point = first_pitchfork(model, start)
     timing["branch_point_s"] = time.perf_counter() - clock
     crossings = [_crossing(g) for g in grid]
     counts = {}

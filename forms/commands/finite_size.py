@@ -1,0 +1,69 @@
+"""The `finite-size-diagram` subcommand: the finite-size spinodal and binodal of the interval in
+(Gamma, f), by two-parameter continuation on the mesh. Options and output only: the run is
+`forms.finite_size.finite_size_diagram`."""
+from __future__ import annotations
+
+import argparse
+
+from bifurcation.cli import Command, Report, count, number
+from bifurcation.errors import InputError
+from forms.commands.granular import add_model_options, model_from_args
+
+__all__ = ["COMMANDS"]
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("domain and discretisation")
+    group.add_argument("--length", type=number("0 < L <= 1e7"), default=100.0, metavar="L",
+                       help="interval length in particle diameters (default 100)")
+    group.add_argument("--cells", type=count(1), metavar="N", help="cells along the length (default 4 per diameter)")
+    group.add_argument("--degree", type=int, choices=(1, 2), default=2, help="Lagrange degree (default 2)")
+    group = parser.add_argument_group("the Gamma range")
+    group.add_argument("--gamma-min", type=number("gamma1 < gamma-min < gamma-max"), default=0.7, metavar="G",
+                       help="smallest Gamma (default 0.7)")
+    group.add_argument("--gamma-max", type=number("gamma-min < gamma-max"), default=1.1, metavar="G",
+                       help="largest Gamma (default 1.1)")
+    group.add_argument("--points", type=count(3), default=21, metavar="N",
+                       help="Gamma values sampled on each curve, both ends included (default 21)")
+    add_model_options(parser)
+
+
+def _run(args: argparse.Namespace) -> Report:
+    from forms.finite_size import FiniteSizeSettings, finite_size_diagram
+    from forms.spatial import Domain
+
+    params = model_from_args(args)
+    if not args.gamma_min > params.gamma1:
+        raise InputError(f"--gamma-min {args.gamma_min!r} is outside the allowed range: gamma-min > gamma1 = {params.gamma1!r}")
+    if not args.gamma_max > args.gamma_min:
+        raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma-min = "
+                         f"{args.gamma_min!r}")
+    cells = args.cells if args.cells is not None else max(1, round(4 * args.length))
+    domain = Domain(1, "interval", float(args.length), None, int(cells), args.degree)
+    settings = FiniteSizeSettings(gamma_min=args.gamma_min, gamma_max=args.gamma_max, points=args.points)
+    diagram = finite_size_diagram(params, domain, settings)
+    data = {**diagram.as_json(), "preset": args.preset, "params": params.as_dict()}
+    from forms.plots.finite_size import figure
+
+    return Report(_summary(diagram), data, {"finite-size-diagram.png": lambda path: figure(data).savefig(path, format="png", dpi=120)})
+
+
+def _summary(diagram) -> str:
+    d = diagram.domain
+    lines = [f"finite-size diagram on the interval of length {d.length:g} ({d.cells} cells, P{d.degree}), "
+             f"Gamma from {diagram.gamma[0]:g} to {diagram.gamma[-1]:g}: {diagram.timing['total_s']:.2f} s"]
+    lines.append("   Gamma        spinodal f (box)   bulk            binodal f (box)    bulk")
+    s, b, bulk = diagram.spinodal, diagram.binodal, diagram.bulk
+    for i, gamma in enumerate(bulk["gamma"]):
+        box_s = s["f"][i] if s else float("nan")
+        box_b = b["f"][i] if b else float("nan")
+        lines.append(f"  {gamma:.10g}  {box_s:.12g}  {bulk['spinodal'][i]:.10g}  {box_b:.12g}  {bulk['binodal'][i]:.10g}")
+    for point in diagram.codim2:
+        lines.append(f"  {point['kind']} on the {point['curve']} curve at Gamma = {point['gamma']:.10g}, f = {point['f']:.10g}")
+    if not diagram.codim2:
+        lines.append("  no codimension-2 point in the range")
+    return "\n".join(lines)
+
+
+COMMANDS = [Command("finite-size-diagram", "finite-size spinodal and binodal of the interval in (Gamma, f), from the PDE",
+                    _arguments, _run, files=("finite-size-diagram.png",))]

@@ -1,0 +1,77 @@
+"""The finite-size phase diagram of the interval (forms.finite_size): the branch-point curve against
+the dispersion relation of the 0D closures, the fold curve against folds located on one-parameter
+branches, the fold's convergence rate under refinement, and the same curves under MPI."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from forms import phase_separated as ps
+from forms.finite_size import FiniteSizeSettings, finite_size_diagram, first_pitchfork
+from forms.homogeneous import spinodal
+from forms.parameters import preset
+from forms.spatial import Domain, finite_size_spinodal, spatial_model
+
+PARAMS = preset("fig3")
+LENGTH = 50.0
+
+
+def _interval(cells, degree):
+    return Domain(1, "interval", LENGTH, None, cells, degree)
+
+
+def test_branch_point_curve_is_the_dispersion_relations_spinodal():
+    # The first branch point of the homogeneous branch, continued in Gamma by Moore's system,
+    # against F k^2 + dPhi/dzeta = 0 at k = pi/L from the 0D closures (brentq), at five Gamma.
+    # P2 on h = 1: the discrete k^2 is pi^2/L^2 to ~1e-11, the homogeneous state exact.
+    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=5, binodal=False)
+    diagram = finite_size_diagram(PARAMS, _interval(50, 2), settings)
+    gamma, f = np.array(diagram.spinodal["gamma"]), np.array(diagram.spinodal["f"])
+    assert np.max(np.abs(gamma - np.linspace(0.7, 1.1, 5))) < 1e-9
+    reference = np.array([finite_size_spinodal(PARAMS, math.pi / LENGTH, g) for g in gamma])
+    assert np.max(np.abs(f - reference)) < 1e-8
+    assert np.all(f > np.array(diagram.bulk["spinodal"]))  # the box delays the instability
+    assert not diagram.binodal
+
+
+def _one_parameter_fold(domain, gamma):
+    """The first fold of the cluster branch switched at the first branch point, at fixed gamma."""
+    start = float(spinodal(PARAMS, gamma).f[0]) - 0.005
+    model = spatial_model(PARAMS, domain, start, gamma)
+    point = first_pitchfork(model, start)
+    (branch,) = ps.follow(model, point, (0.5 * start, point.value + 0.01), stability=False, directions=(0,),
+                          switch_settings=ps.SWITCH.__class__(**{**ps.SWITCH.__dict__, "signs": (1,)}))
+    return branch.folds[0]["f"]
+
+
+def test_fold_curve_meets_the_folds_of_one_parameter_branches():
+    domain = _interval(100, 2)
+    settings = FiniteSizeSettings(gamma_min=0.8, gamma_max=1.0, points=3, spinodal=False)
+    diagram = finite_size_diagram(PARAMS, domain, settings)
+    gamma, f = diagram.binodal["gamma"], diagram.binodal["f"]
+    for g, value in zip(gamma, f):
+        assert abs(value - _one_parameter_fold(domain, g)) < 1e-8
+    # the box's fold lies above the bulk binodal (a cluster needs room) and below its spinodal
+    assert np.all(np.array(f) > np.array(diagram.bulk["binodal"]))
+    assert np.all(np.array(f) < np.array(diagram.bulk["spinodal"]))
+
+
+def test_fold_curve_converges_at_the_p1_rate():
+    settings = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False)
+    folds = [finite_size_diagram(PARAMS, _interval(cells, 1), settings).binodal["f"][1] for cells in (100, 200, 400)]
+    rate = math.log2((folds[0] - folds[1]) / (folds[1] - folds[2]))
+    assert abs(rate - 2.0) < 0.1
+
+
+@pytest.mark.mpi
+def test_curves_distributed_equal_serial():
+    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3)
+    domain = _interval(100, 1)
+    distributed = finite_size_diagram(PARAMS, domain, settings, comm=MPI.COMM_WORLD)
+    serial = finite_size_diagram(PARAMS, domain, settings, comm=MPI.COMM_SELF)
+    difference = max(np.max(np.abs(np.array(a[key]) - np.array(b[key])))
+                     for a, b in ((distributed.spinodal, serial.spinodal), (distributed.binodal, serial.binodal))
+                     for key in ("gamma", "f"))
+    difference = MPI.COMM_WORLD.allreduce(difference, op=MPI.MAX)
+    assert difference < 1e-10
