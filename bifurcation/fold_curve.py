@@ -38,7 +38,7 @@ from bifurcation.linear_solvers import LinearSolverSettings, bordered_solver
 from bifurcation.newton import Assembler, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
-__all__ = ["FoldSystem", "BranchPointSystem", "Cusp", "fold_curve", "branch_point_curve"]
+__all__ = ["FoldSystem", "BranchPointSystem", "Cusp", "DegeneratePitchfork", "fold_curve", "branch_point_curve"]
 
 
 class FoldSystem:
@@ -78,19 +78,28 @@ class FoldSystem:
         self._row: State | None = None
 
     # -- the forms of Q = <w, A v> and its derivatives --------------------------------------
+    def _directional(self, form):
+        """d(form)[v]: the derivative along the null vector (v_fn, v_s)."""
+        p = self.problem
+        result = ufl.derivative(form, p.u, self.v_fn)
+        for c, vs in zip(p.scalars.values(), self.v_s):
+            result = result + scaled_form(diff_constant(form, c), vs)
+        return result
+
+    def _null_forms(self):
+        """(A v, the rank-1 form of the field rows; Q = <w, A v>, rank 0)."""
+        p = self.problem
+        Av = self._directional(p.residual)
+        Q = ufl.replace(Av, {p.residual.arguments()[0]: self.w_fn})
+        for g, ws in zip(p.constraints, self.w_s):
+            Q = Q + scaled_form(self._directional(g), ws)
+        return Av, Q
+
     def _compile_sigma(self):
         p = self.problem
         test = ufl.TestFunction(p.u.function_space)
         scalars = list(p.scalars.values())
-        Av = ufl.derivative(p.residual, p.u, self.v_fn)
-        for c, vs in zip(scalars, self.v_s):
-            Av = Av + scaled_form(diff_constant(p.residual, c), vs)
-        Q = ufl.replace(Av, {p.residual.arguments()[0]: self.w_fn})
-        for g, ws in zip(p.constraints, self.w_s):
-            Gv = ufl.derivative(g, p.u, self.v_fn)
-            for c, vs in zip(scalars, self.v_s):
-                Gv = Gv + scaled_form(diff_constant(g, c), vs)
-            Q = Q + scaled_form(Gv, ws)
+        _, Q = self._null_forms()
         compile_ = lambda form: _compiled(form, p.compile_options)
         self.Q_u = compile_(ufl.derivative(Q, p.u, test))
         self.Q_s = [compile_(diff_constant(Q, c)) for c in scalars]
@@ -297,9 +306,34 @@ class BranchPointSystem(FoldSystem):
         D[m0 + 2, m0 + 2] = row.p
         return [*base.cols, self.psi, self.col_mu], [*base.G_u, self.sigma_u, self.phi, self._row_u], D
 
+    def _compile_cubic(self):
+        p = self.problem
+        d = self._directional
+        compile_ = lambda form: _compiled(form, p.compile_options)
+        Av, Q = self._null_forms()
+        self._cubic_forms = (compile_(d(Av)), [compile_(d(d(g))) for g in p.constraints], compile_(d(d(Q))))
+        self._A_vv = self.b.duplicate()
+
+    def cubic_test(self) -> float:
+        """The pitchfork's cubic coefficient w^T (A_uuu[v, v, v] + 3 A_uu[v, phi]), A phi = -A_uu[v, v]
+        (phi normal to c): zero where the pitchfork turns from sub- to supercritical, the end of the
+        fold curve of the bifurcating branch. Needs `jacobian()` at the state (v, w, sigma_u there)."""
+        if not hasattr(self, "_cubic_forms"):
+            self._compile_cubic()
+        R_vv, G_vv, Q_vv = self._cubic_forms
+        self.vector(self._A_vv, R_vv, True)
+        self._A_vv.scale(-1.0)
+        rhs = np.append([-self.scalar(form) for form in G_vv], 0.0)
+        phi, y = self.null_solver.solve(self._A_vv, rhs)
+        quadratic = -(self.sigma_u.dot(phi) + float(self.sigma_s @ y[: self.m0]))  # w^T A_uu[v, phi]
+        phi.destroy()
+        return self.scalar(Q_vv) + 3.0 * quadratic
+
     def destroy(self) -> None:
         self.psi.destroy()
         self.phi.destroy()
+        if hasattr(self, "_A_vv"):
+            self._A_vv.destroy()
         super().destroy()
 
 
@@ -330,6 +364,11 @@ def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds:
     system.load(x)
     return drive(system, Branch(parameter), (lo, hi), settings, list(events if events is not None else [Cusp()]),
                  JsonLines(stream), False)
+
+
+def DegeneratePitchfork(kind: str = "degenerate_pitchfork", noise: float = 1e-8) -> TestFunction:
+    """On a branch-point curve: the pitchfork's cubic coefficient (`BranchPointSystem.cubic_test`)."""
+    return TestFunction(kind, lambda system, state, t: system.cubic_test(), "w.(A_uuu[v,v,v] + 3 A_uu[v,phi])", noise)
 
 
 def branch_point_curve(problem: BifurcationProblem, point, parameter: str, bounds: tuple[float, float],

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
+from bifurcation.continuation import ContinuationSettings
 from forms import phase_separated as ps
 from forms.finite_size import FiniteSizeSettings, finite_size_diagram, first_pitchfork
 from forms.homogeneous import spinodal
@@ -75,3 +76,48 @@ def test_curves_distributed_equal_serial():
                      for key in ("gamma", "f"))
     difference = MPI.COMM_WORLD.allreduce(difference, op=MPI.MAX)
     assert difference < 1e-10
+
+
+COUPLING = 0.5
+
+
+def _pitchfork_normal_form():
+    """lambda x + a x y + mu x^3 - x^5 = 0 on one DG0 cell, with the scalar unknown y and the
+    constraint y - x^2 = 0 (symmetric under x -> -x): the trivial branch x = y = 0 has a pitchfork
+    at lambda = 0 for every mu; on y = x^2 the bifurcation equation is lambda x + (a + mu) x^3 - x^5,
+    so the pitchfork is degenerate at mu = -a, its cubic coefficient 6 (a + mu): 6 mu from F_xxx,
+    6 a from the quadratic coupling through y (the second-order term A_uu[v, phi], phi = (0, 2))."""
+    import ufl
+    from dolfinx import fem, mesh
+    from petsc4py import PETSc
+
+    from bifurcation import _compat
+    from bifurcation.problem import BifurcationProblem
+
+    domain = mesh.create_unit_interval(MPI.COMM_SELF, 1)
+    V = _compat.function_space(domain, ("DG", 0))
+    x, v = fem.Function(V), ufl.TestFunction(V)
+    lam, mu = fem.Constant(domain, PETSc.ScalarType(0.0)), fem.Constant(domain, PETSc.ScalarType(1.0))
+    y = fem.Constant(domain, PETSc.ScalarType(0.0))
+    return BifurcationProblem((lam * x + COUPLING * x * y + mu * x**3 - x**5) * v * ufl.dx, x,
+                              {"lambda": lam, "mu": mu}, scalars={"y": y}, constraints=[(y - x**2) * ufl.dx],
+                              functionals={"x": x * ufl.dx})
+
+
+def test_branch_point_curve_and_degenerate_pitchfork_of_the_normal_form():
+    from bifurcation.branch_points import BranchPoint
+    from bifurcation.eigen import Mode
+    from bifurcation.fold_curve import DegeneratePitchfork, branch_point_curve
+    from bifurcation.newton import State
+
+    problem = _pitchfork_normal_form()
+    kernel = problem.x.copy()
+    kernel.set(1.0)
+    point = BranchPoint("pitchfork", 0, "lambda", 0.0, {}, 1, np.zeros(1), 0.0, 0, 1, 0,
+                        [Mode(0.0, kernel, np.zeros(1))], State(problem.x.copy(), np.zeros(1), 0.0))
+    settings = ContinuationSettings(step=0.05, max_step=0.1, max_steps=100, direction=-1, prefix="bif_fold_")
+    curve = branch_point_curve(problem, point, "mu", (-1.0, 1.0), settings, events=[DegeneratePitchfork()])
+    assert curve.stop_reason == "parameter bound" and curve.values("mu")[-1] == -1.0
+    assert np.max(np.abs(curve.values("lambda"))) < 1e-12 and np.max(np.abs(curve.values("x"))) < 1e-12
+    (degenerate,) = curve.events_of("degenerate_pitchfork")
+    assert abs(degenerate.record["parameters"]["mu"] + COUPLING) < 1e-10
