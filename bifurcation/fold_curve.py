@@ -25,6 +25,9 @@ so the continuation loop, step control, events and streaming of `continuation` a
 """
 from __future__ import annotations
 
+import logging
+import math
+
 import numpy as np
 import ufl
 from dolfinx import fem
@@ -39,6 +42,8 @@ from bifurcation.newton import Assembler, State, load_field, same_state
 from bifurcation.problem import BifurcationProblem, _compiled, diff_constant, scaled_form
 
 __all__ = ["FoldSystem", "BranchPointSystem", "Cusp", "DegeneratePitchfork", "fold_curve", "branch_point_curve"]
+
+log = logging.getLogger(__name__)
 
 
 class FoldSystem:
@@ -167,12 +172,19 @@ class FoldSystem:
         zero = self.b.duplicate()
         zero.set(0.0)
         unit = np.append(np.zeros(m0), 1.0)
-        v, y = self.null_solver.solve(zero, unit)
-        self.v = (v, y[:m0])
-        self.sigma = y[m0]
-        w, yw = self.null_solver.solve(zero, unit, transpose=True)
-        zero.destroy()
-        self.w = (w, yw[:m0])
+        try:
+            v, y = self.null_solver.solve(zero, unit)
+            w, yw = self.null_solver.solve(zero, unit, transpose=True)
+        except np.linalg.LinAlgError as error:
+            # sigma undefined: a non-finite residual, which the corrector reports and the
+            # continuation answers with a shorter step; v and w stay those of the last state
+            log.info("null vectors at %s = %.10g: %s", self.parameter, self.problem.get_parameter(self.parameter), error)
+            self.sigma = math.nan
+        else:
+            self.v, self.w = (v, y[:m0]), (w, yw[:m0])
+            self.sigma = y[m0]
+        finally:
+            zero.destroy()
         self.G = np.append(base.G, self.sigma)
 
     def jacobian(self) -> None:

@@ -11,7 +11,9 @@ tend to the bulk curves (`forms.homogeneous.spinodal`, `forms.area_rule.binodal`
 Both curves are started at one Gamma inside [gamma_min, gamma_max] and continued each way to
 the bounds; they are sampled on a grid of Gamma values, each located on the curve as an event
 (the regula falsi of `bifurcation.events.locate`, to 1e-10 in Gamma), so the box's curves and
-the bulk's share their abscissae. Codimension-2 points: cusps of the fold curve (`Cusp`).
+the bulk's share their abscissae. Codimension-2 points: on the branch-point curve, where the
+pitchfork's cubic coefficient vanishes (`DegeneratePitchfork`: it turns from sub- to
+supercritical, and the fold curve of the cluster branch ends there); on the fold curve, cusps (`Cusp`).
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ from bifurcation.continuation import ContinuationSettings
 from bifurcation.eigen import StabilitySolver
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.events import Fold, TestFunction
-from bifurcation.fold_curve import Cusp, branch_point_curve, fold_curve
+from bifurcation.fold_curve import Cusp, DegeneratePitchfork, branch_point_curve, fold_curve
 from bifurcation.switching import switch
 from forms import phase_separated as ps
 from forms.area_rule import binodal
@@ -70,6 +72,7 @@ class FiniteSizeDiagram:
     binodal: dict
     bulk: dict  # gamma, spinodal, binodal (f of the 0D curves)
     codim2: list[dict] = field(default_factory=list)
+    stops: list[dict] = field(default_factory=list)  # curve legs that ended before their bound, and why
     timing: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
 
@@ -77,7 +80,7 @@ class FiniteSizeDiagram:
         d = self.domain
         return {"domain": {"dim": d.dim, "shape": d.shape, "length": d.length, "cells": d.cells, "degree": d.degree},
                 "spinodal": self.spinodal, "binodal": self.binodal, "bulk": self.bulk, "codim2": self.codim2,
-                "timing": self.timing}
+                "stops": self.stops, "timing": self.timing}
 
 
 def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:
@@ -107,14 +110,33 @@ def _sample(curves, grid: np.ndarray) -> dict:
     return {"gamma": [r[0] for r in rows], "f": [r[1] for r in rows], "p": [r[2] for r in rows]}
 
 
-def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem):
-    """The curve continued from start_gamma up to gamma_max and down to gamma_min (two Branches)."""
+def _codim2(curves, kind: str, name: str) -> list[dict]:
+    return [{"kind": kind, "curve": name, "gamma": event.record["parameters"]["gamma"],
+             "f": event.record["parameters"]["f"], "p": event.record["functionals"]["p"]}
+            for curve in curves for event in curve.events_of(kind)]
+
+
+def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem, name: str, stops: list):
+    """The curve continued from start_gamma up to gamma_max and down to gamma_min (two Branches).
+    A leg that stops (its corrector fails at the minimum step) keeps its points; why it stopped
+    is appended to `stops`."""
     curves = []
     for direction in (1, -1):
         problem.set_parameter("gamma", start_gamma)
         cont = ContinuationSettings(step=settings.step, max_step=settings.max_step, max_steps=settings.max_steps,
                                     direction=direction, prefix="bif_fold_")
-        curves.append(run(cont))
+        try:
+            curve = run(cont)
+        except ConvergenceError as error:
+            curve = error.branch
+            log.warning("the %s curve stopped: %s", name, error)
+            stops.append({"curve": name, "direction": direction, "gamma": curve.points[-1].parameters["gamma"]
+                          if curve.points else start_gamma, "reason": str(error)})
+        if curve.stop_reason != "parameter bound" and not any(s["curve"] == name and s["direction"] == direction
+                                                               for s in stops):
+            stops.append({"curve": name, "direction": direction, "gamma": curve.points[-1].parameters["gamma"],
+                          "reason": curve.stop_reason})
+        curves.append(curve)
     return curves
 
 
@@ -181,9 +203,11 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
     if settings.spinodal:
         clock = time.perf_counter()
         curves = _both_ways(lambda cont: branch_point_curve(problem, point, "gamma", (grid[0], grid[-1]), cont,
-                                                            events=crossings), start_gamma, settings, problem)
+                                                            events=[*crossings, DegeneratePitchfork()]),
+                            start_gamma, settings, problem, "spinodal", result.stops)
         result.spinodal = _sample(curves, grid)
         tally(curves, "spinodal")
+        result.codim2 += _codim2(curves, "degenerate_pitchfork", "spinodal")
         timing["spinodal_s"] = time.perf_counter() - clock
     if settings.binodal:
         clock = time.perf_counter()
@@ -199,16 +223,11 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
         timing["switch_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
         curves = _both_ways(lambda cont: fold_curve(problem, fold, "gamma", (grid[0], grid[-1]), cont,
-                                                    events=[*crossings, Cusp()]), start_gamma, settings, problem)
+                                                    events=[*crossings, Cusp()]),
+                            start_gamma, settings, problem, "binodal", result.stops)
         result.binodal = _sample(curves, grid)
         tally(curves, "binodal")
-        for curve in curves:
-            for event in curve.events_of("cusp"):
-                result.codim2.append({"kind": "cusp", "curve": "binodal", "gamma": event.record["parameters"]["gamma"],
-                                      "f": event.record["parameters"]["f"], "p": event.record["functionals"]["p"]})
-            if curve.stop_reason != "parameter bound":
-                log.info("fold curve stopped at Gamma = %.10g: %s", curve.points[-1].parameters["gamma"],
-                         curve.stop_reason)
+        result.codim2 += _codim2(curves, "cusp", "binodal")
         timing["binodal_s"] = time.perf_counter() - clock
         fold.state.destroy()
     timing["total_s"] = sum(timing.values())

@@ -62,6 +62,9 @@ def _summary(diagram) -> str:
         lines.append(f"  {point['kind']} on the {point['curve']} curve at Gamma = {point['gamma']:.10g}, f = {point['f']:.10g}")
     if not diagram.codim2:
         lines.append("  no codimension-2 point in the range")
+    for stop in diagram.stops:
+        lines.append(f"  the {stop['curve']} curve ({'up' if stop['direction'] > 0 else 'down'}) ended at Gamma = "
+                     f"{stop['gamma']:.10g}: {stop['reason']}")
     return "\n".join(lines)
 
 
