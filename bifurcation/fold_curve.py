@@ -218,19 +218,25 @@ class FoldSystem:
         v, v_s = self.v
         return self.sigma_u.dot(v) + float(self.sigma_s @ v_s)
 
+    def _extra_borders(self) -> tuple[list, list]:
+        """The border columns and rows of a subclass's extra unknowns and equations (none here)."""
+        return [], []
+
     def _newton_borders(self, row: State) -> tuple[list, list, np.ndarray]:
-        """The border columns, rows and D of the Newton system in (u, s, lambda, mu) with the arclength row."""
+        """The border columns, rows and D of the Newton system in (u, s, lambda, extras, mu) with the
+        arclength row (the extra equations' D entries are zero: they do not depend on the scalars)."""
         base, m0 = self.base, self.m0
-        k = m0 + 2
+        k = m0 + 2 + self.extra_unknowns
         D = np.zeros((k, k))
         D[:m0, : m0 + 1] = base.D
-        D[:m0, m0 + 1] = self.D_mu
+        D[:m0, -1] = self.D_mu
         D[m0, :m0] = self.sigma_s
         D[m0, m0] = self.sigma_free
-        D[m0, m0 + 1] = self.sigma_mu
-        D[m0 + 1, : m0 + 1] = row.s
-        D[m0 + 1, m0 + 1] = row.p
-        return [*base.cols, self.col_mu], [*base.G_u, self.sigma_u, self._row_u], D
+        D[m0, -1] = self.sigma_mu
+        D[-1, :-1] = row.s
+        D[-1, -1] = row.p
+        cols, rows = self._extra_borders()
+        return [*base.cols, *cols, self.col_mu], [*base.G_u, self.sigma_u, *rows, self._row_u], D
 
     def solve(self, row: State, f, g, h: float = 0.0, with_parameter: bool = True) -> State:
         """The Newton/tangent system of (F, G, sigma, arclength) in (u, s, lambda, mu) (always with mu)."""
@@ -304,19 +310,9 @@ class BranchPointSystem(FoldSystem):
         size = self.phi.norm(PETSc.NormType.N1) * (1.0 + self.problem.x.norm(PETSc.NormType.INFINITY))
         return max(super().scaled_residual(), abs(self.phase) / size)
 
-    def _newton_borders(self, row: State) -> tuple[list, list, np.ndarray]:
-        """Columns [F_s, F_lambda, psi, F_mu], rows [G_u, sigma_u, phi, arclength]."""
-        base, m0 = self.base, self.m0
-        k = m0 + 3
-        D = np.zeros((k, k))
-        D[:m0, : m0 + 1] = base.D
-        D[:m0, m0 + 2] = self.D_mu
-        D[m0, :m0] = self.sigma_s
-        D[m0, m0] = self.sigma_free
-        D[m0, m0 + 2] = self.sigma_mu
-        D[m0 + 2, : m0 + 2] = row.s
-        D[m0 + 2, m0 + 2] = row.p
-        return [*base.cols, self.psi, self.col_mu], [*base.G_u, self.sigma_u, self.phi, self._row_u], D
+    def _extra_borders(self) -> tuple[list, list]:
+        """The column psi (of xi) and the phase row phi."""
+        return [self.psi], [self.phi]
 
     def _compile_cubic(self):
         p = self.problem
@@ -353,6 +349,15 @@ def Cusp(kind: str = "cusp", noise: float = 1e-8) -> TestFunction:
     return TestFunction(kind, lambda system, state, t: system.cusp_test(), "w.A_uu[v,v]", noise)
 
 
+def _start_in(problem: BifurcationProblem, parameter: str, bounds, what: str) -> tuple[float, float, float]:
+    """(lo, hi, the start value of `parameter`); InputError unless lo <= start <= hi."""
+    lo, hi = float(min(bounds)), float(max(bounds))
+    mu0 = problem.get_parameter(parameter)
+    if not lo <= mu0 <= hi:
+        raise InputError(f"start value {parameter} = {mu0:g} outside the {what} range [{lo:g}, {hi:g}]")
+    return lo, hi, mu0
+
+
 def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds: tuple[float, float],
                settings: ContinuationSettings = ContinuationSettings(prefix="bif_fold_"), events=None,
                stream=None) -> Branch:
@@ -364,10 +369,7 @@ def fold_curve(problem: BifurcationProblem, fold: Event, parameter: str, bounds:
     """
     if fold.state is None or fold.tangent is None:
         raise InputError("the fold must be located with keep_event_states=True")
-    lo, hi = float(min(bounds)), float(max(bounds))
-    mu0 = problem.get_parameter(parameter)
-    if not lo <= mu0 <= hi:
-        raise InputError(f"start value {parameter} = {mu0:g} outside the fold-curve range [{lo:g}, {hi:g}]")
+    lo, hi, mu0 = _start_in(problem, parameter, bounds, "fold-curve")
     system = FoldSystem(problem, fold.parameter, parameter, settings.prefix, settings.field_weight,
                         settings.linear_solver)
     x = State(fold.state.u.copy(), np.append(fold.state.s, fold.state.p), mu0)
@@ -398,10 +400,7 @@ def branch_point_curve(problem: BifurcationProblem, point, parameter: str, bound
         raise InputError("the branch point must be located with keep_event_states=True")
     if point.multiplicity != 1:
         raise InputError(f"a branch-point curve needs a simple kernel; this one has multiplicity {point.multiplicity}")
-    lo, hi = float(min(bounds)), float(max(bounds))
-    mu0 = problem.get_parameter(parameter)
-    if not lo <= mu0 <= hi:
-        raise InputError(f"start value {parameter} = {mu0:g} outside the branch-point-curve range [{lo:g}, {hi:g}]")
+    lo, hi, mu0 = _start_in(problem, parameter, bounds, "branch-point-curve")
     system = BranchPointSystem(problem, point.parameter, parameter, settings.prefix, settings.field_weight,
                                settings.linear_solver)
     mode = point.modes[0]

@@ -196,19 +196,20 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
     counts = {}
     result = FiniteSizeDiagram(domain, grid, {}, {}, _bulk(params, grid), timing=timing, counts=counts)
 
-    def tally(curves, name):
+    def curve(name: str, run, kind: str) -> dict:
+        """The curve `name` both ways from the start, sampled on the grid; its counts, codim-2 points, time."""
+        clock = time.perf_counter()
+        curves = _both_ways(run, start_gamma, settings, problem, name, result.stops)
         counts[name] = {key: sum(c.counts.get(key, 0) for c in curves) for key in ("assemble_J", "factor", "solve")}
         counts[name]["points"] = sum(len(c.points) for c in curves)
+        result.codim2.extend(_codim2(curves, kind, name))
+        timing[f"{name}_s"] = time.perf_counter() - clock
+        return _sample(curves, grid)
 
+    bounds = (grid[0], grid[-1])
     if settings.spinodal:
-        clock = time.perf_counter()
-        curves = _both_ways(lambda cont: branch_point_curve(problem, point, "gamma", (grid[0], grid[-1]), cont,
-                                                            events=[*crossings, DegeneratePitchfork()]),
-                            start_gamma, settings, problem, "spinodal", result.stops)
-        result.spinodal = _sample(curves, grid)
-        tally(curves, "spinodal")
-        result.codim2 += _codim2(curves, "degenerate_pitchfork", "spinodal")
-        timing["spinodal_s"] = time.perf_counter() - clock
+        result.spinodal = curve("spinodal", lambda cont: branch_point_curve(
+            problem, point, "gamma", bounds, cont, events=[*crossings, DegeneratePitchfork()]), "degenerate_pitchfork")
     if settings.binodal:
         clock = time.perf_counter()
         problem.set_parameter("gamma", start_gamma)
@@ -221,14 +222,8 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
                                    f"has no fold (a supercritical pitchfork): no finite-size binodal there")
         fold = folds[0]
         timing["switch_s"] = time.perf_counter() - clock
-        clock = time.perf_counter()
-        curves = _both_ways(lambda cont: fold_curve(problem, fold, "gamma", (grid[0], grid[-1]), cont,
-                                                    events=[*crossings, Cusp()]),
-                            start_gamma, settings, problem, "binodal", result.stops)
-        result.binodal = _sample(curves, grid)
-        tally(curves, "binodal")
-        result.codim2 += _codim2(curves, "cusp", "binodal")
-        timing["binodal_s"] = time.perf_counter() - clock
+        result.binodal = curve("binodal", lambda cont: fold_curve(
+            problem, fold, "gamma", bounds, cont, events=[*crossings, Cusp()]), "cusp")
         fold.state.destroy()
     timing["total_s"] = sum(timing.values())
     return result
