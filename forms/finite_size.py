@@ -49,7 +49,7 @@ class FiniteSizeSettings:
     gamma_max: float = 1.1
     points: int = 21  # Gamma values of the grid, both ends included
     step: float = 0.02
-    max_step: float = 0.05
+    max_step: float = 0.3
     max_steps: int = 400
     spinodal: bool = True
     binodal: bool = True
@@ -127,15 +127,13 @@ def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem, n
                                     direction=direction, prefix="bif_fold_")
         try:
             curve = run(cont)
+            reason = None if curve.stop_reason == "parameter bound" else curve.stop_reason
         except ConvergenceError as error:
-            curve = error.branch
-            log.warning("the %s curve stopped: %s", name, error)
-            stops.append({"curve": name, "direction": direction, "gamma": curve.points[-1].parameters["gamma"]
-                          if curve.points else start_gamma, "reason": str(error)})
-        if curve.stop_reason != "parameter bound" and not any(s["curve"] == name and s["direction"] == direction
-                                                               for s in stops):
-            stops.append({"curve": name, "direction": direction, "gamma": curve.points[-1].parameters["gamma"],
-                          "reason": curve.stop_reason})
+            curve, reason = error.branch, str(error)
+        if reason is not None:
+            gamma = curve.points[-1].parameters["gamma"] if curve.points else start_gamma
+            log.warning("the %s curve stopped at Gamma = %.10g: %s", name, gamma, reason)
+            stops.append({"curve": name, "direction": direction, "gamma": gamma, "reason": reason})
         curves.append(curve)
     return curves
 

@@ -41,7 +41,7 @@ def _domain(length: float) -> Domain:
 def compute(points: int = 5) -> dict:
     """The curves at every L on `points` Gamma values, the fitted laws, and the cost at L = 100."""
     params = preset("fig3")
-    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=points, max_step=0.3)
+    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=points)
     rows = []
     for length in LENGTHS:
         started = time.perf_counter()
@@ -70,7 +70,7 @@ def compute(points: int = 5) -> dict:
 
 
 def _cost(params) -> dict:
-    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=21, max_step=0.3)
+    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=21)
     wall, cpu = time.perf_counter(), time.process_time()
     diagram = finite_size_diagram(params, _domain(100.0), settings)
     return {"wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu, "split_s": diagram.timing,

@@ -121,3 +121,42 @@ def test_branch_point_curve_and_degenerate_pitchfork_of_the_normal_form():
     assert np.max(np.abs(curve.values("lambda"))) < 1e-12 and np.max(np.abs(curve.values("x"))) < 1e-12
     (degenerate,) = curve.events_of("degenerate_pitchfork")
     assert abs(degenerate.record["parameters"]["mu"] + COUPLING) < 1e-10
+
+
+def _granular_bif(*args):
+    import subprocess
+    import sys
+
+    from conftest import run_env
+
+    return subprocess.run([sys.executable, "-m", "bifurcation", *args], capture_output=True, text=True, env=run_env(),
+                          timeout=600)
+
+
+@pytest.mark.parametrize("args, option", [(["--gamma-min", "0.9", "--gamma-max", "0.8"], "--gamma-max"),
+                                          (["--gamma-min", "0.5"], "--gamma-min"), (["--length", "-1"], "--length"),
+                                          (["--cells", "0"], "--cells"), (["--degree", "3"], "--degree"),
+                                          (["--points", "2"], "--points")])
+def test_command_bad_input_exits_2_with_one_line(args, option):
+    run = _granular_bif("finite-size-diagram", *args)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and option in lines[0], run.stderr
+    assert "allowed" in lines[0] or "choose from" in lines[0] or "at least" in lines[0]
+
+
+def test_command_json(tmp_path):
+    import json
+
+    run = _granular_bif("finite-size-diagram", "--length", "50", "--cells", "50", "--gamma-min", "0.85",
+                        "--gamma-max", "0.95", "--points", "3", "--preset", "fig3", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    data = json.loads((tmp_path / "finite-size-diagram.json").read_text())
+    assert (tmp_path / "finite-size-diagram.png").stat().st_size > 0
+    assert {"spinodal", "binodal", "bulk", "codim2"} <= set(data)
+    gamma = data["bulk"]["gamma"]
+    assert gamma == pytest.approx([0.85, 0.9, 0.95], abs=1e-15)
+    assert data["bulk"]["spinodal"] == pytest.approx([spinodal(PARAMS, g).f[0] for g in gamma], abs=1e-12)
+    reference = [finite_size_spinodal(PARAMS, math.pi / 50, g) for g in data["spinodal"]["gamma"]]
+    assert np.max(np.abs(np.array(data["spinodal"]["f"]) - reference)) < 1e-8
+    assert np.all(np.array(data["binodal"]["f"]) > np.array(data["bulk"]["binodal"]))
+    assert len(data["binodal"]["p"]) == 3 and data["codim2"] == []
