@@ -58,11 +58,13 @@ def test_fold_curve_meets_the_folds_of_one_parameter_branches():
     assert np.all(np.array(f) < np.array(diagram.bulk["spinodal"]))
 
 
-def test_fold_curve_converges_at_the_p1_rate():
+@pytest.mark.parametrize("degree, cells, order", [(1, (100, 200, 400), 2.0), (2, (50, 100, 200), 4.0)])
+def test_fold_curve_converges_at_the_elements_rate(degree, cells, order):
+    # the fold on the curve at Gamma = 0.9 (an event of the continuation from Gamma = 0.9 + 0.005)
     settings = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False)
-    folds = [finite_size_diagram(PARAMS, _interval(cells, 1), settings).binodal["f"][1] for cells in (100, 200, 400)]
+    folds = [finite_size_diagram(PARAMS, _interval(n, degree), settings).binodal["f"][1] for n in cells]
     rate = math.log2((folds[0] - folds[1]) / (folds[1] - folds[2]))
-    assert abs(rate - 2.0) < 0.1
+    assert abs(rate - order) < 0.1
 
 
 @pytest.mark.mpi
