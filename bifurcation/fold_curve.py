@@ -22,6 +22,14 @@ quadratic coefficient w^T A_uu[v, v] of the fold vanishes: the test function `Cu
 
 The `FoldSystem` is a `newton.BorderedSystem` with State = (u, (s, lambda), mu),
 so the continuation loop, step control, events and streaming of `continuation` are reused.
+
+Branch-point curves. A symmetry-breaking pitchfork of a symmetric branch is not a regular
+point of the fold system: there w^T A_uu[v, v] = 0 by the symmetry, so (v, 0) is in the kernel
+of its Newton matrix. `BranchPointSystem` (Moore's system, see its doc) adds one unknown xi and
+one phase equation and is regular there; `branch_point_curve` continues a located pitchfork in a
+second parameter. On such a curve the pitchfork degenerates where its cubic coefficient
+vanishes (`DegeneratePitchfork`): it turns from sub- to supercritical, and the fold curve of the
+bifurcating branch ends there.
 """
 from __future__ import annotations
 
