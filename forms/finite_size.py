@@ -13,7 +13,10 @@ the bounds; they are sampled on a grid of Gamma values, each located on the curv
 (the regula falsi of `bifurcation.events.locate`, to 1e-10 in Gamma), so the box's curves and
 the bulk's share their abscissae. Codimension-2 points: on the branch-point curve, where the
 pitchfork's cubic coefficient vanishes (`DegeneratePitchfork`: it turns from sub- to
-supercritical, and the fold curve of the cluster branch ends there); on the fold curve, cusps (`Cusp`).
+supercritical, and the fold curve of the cluster branch ends there); on the fold curve, cusps
+(`Cusp`) and turns in Gamma (`Fold("turn")`: where it meets the branch-point curve at a degenerate
+pitchfork it turns back along the fold curve of the mirror-image branch). An event whose location
+fails is reported with its bracket (`located` false).
 """
 from __future__ import annotations
 
@@ -96,24 +99,36 @@ def _crossing(value: float) -> TestFunction:
 
 
 def _sample(curves, grid: np.ndarray) -> dict:
-    """{gamma, f, p} at the grid: located crossings inside, the curves' end points on the bounds."""
+    """{gamma, f, p} at the grid: located crossings inside, the curves' end points on the bounds; the
+    first pass of a curve at a grid value counts (a fold curve that turns in Gamma, at a
+    degenerate pitchfork, comes back along its mirror image)."""
     found = {}
     for curve in curves:
         for event in curve.events_of("gamma"):
             index = int(np.argmin(np.abs(grid - event.value)))
-            found[index] = (event.value, event.record["parameters"]["f"], event.record["functionals"]["p"])
+            found.setdefault(index, (event.value, event.record["parameters"]["f"], event.record["functionals"]["p"]))
         for point in curve.points:
             hits = np.nonzero(grid == point.parameters["gamma"])[0]
             if hits.size:
-                found[int(hits[0])] = (point.parameters["gamma"], point.parameters["f"], point.functionals["p"])
+                found.setdefault(int(hits[0]), (point.parameters["gamma"], point.parameters["f"], point.functionals["p"]))
     rows = [found.get(i, (float(g), math.nan, math.nan)) for i, g in enumerate(grid)]
     return {"gamma": [r[0] for r in rows], "f": [r[1] for r in rows], "p": [r[2] for r in rows]}
 
 
-def _codim2(curves, kind: str, name: str) -> list[dict]:
-    return [{"kind": kind, "curve": name, "gamma": event.record["parameters"]["gamma"],
-             "f": event.record["parameters"]["f"], "p": event.record["functionals"]["p"]}
-            for curve in curves for event in curve.events_of(kind)]
+def _codim2(curves, kinds: tuple[str, ...], name: str) -> list[dict]:
+    """The located events of `kinds` on the curves, and those whose location failed (with the
+    bracket of Gamma that holds them, f and p of the point before it)."""
+    found = [{"kind": event.kind, "curve": name, "gamma": event.record["parameters"]["gamma"],
+              "f": event.record["parameters"]["f"], "p": event.record["functionals"]["p"], "located": True}
+             for curve in curves for event in curve.events if event.kind in kinds]
+    for curve in curves:
+        for miss in curve.unlocated:
+            if miss["kind"] in kinds:
+                before = curve.points[miss["after_point"]]
+                found.append({"kind": miss["kind"], "curve": name, "gamma": float(np.mean(miss["between"])),
+                              "between": miss["between"], "f": before.parameters["f"], "p": before.functionals["p"],
+                              "located": False, "reason": miss["reason"]})
+    return found
 
 
 def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem, name: str, stops: list):
@@ -194,20 +209,20 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
     counts = {}
     result = FiniteSizeDiagram(domain, grid, {}, {}, _bulk(params, grid), timing=timing, counts=counts)
 
-    def curve(name: str, run, kind: str) -> dict:
+    def curve(name: str, run, kinds: tuple[str, ...]) -> dict:
         """The curve `name` both ways from the start, sampled on the grid; its counts, codim-2 points, time."""
         clock = time.perf_counter()
         curves = _both_ways(run, start_gamma, settings, problem, name, result.stops)
         counts[name] = {key: sum(c.counts.get(key, 0) for c in curves) for key in ("assemble_J", "factor", "solve")}
         counts[name]["points"] = sum(len(c.points) for c in curves)
-        result.codim2.extend(_codim2(curves, kind, name))
+        result.codim2.extend(_codim2(curves, kinds, name))
         timing[f"{name}_s"] = time.perf_counter() - clock
         return _sample(curves, grid)
 
     bounds = (grid[0], grid[-1])
     if settings.spinodal:
         result.spinodal = curve("spinodal", lambda cont: branch_point_curve(
-            problem, point, "gamma", bounds, cont, events=[*crossings, DegeneratePitchfork()]), "degenerate_pitchfork")
+            problem, point, "gamma", bounds, cont, events=[*crossings, DegeneratePitchfork()]), ("degenerate_pitchfork",))
     if settings.binodal:
         clock = time.perf_counter()
         problem.set_parameter("gamma", start_gamma)
@@ -221,7 +236,7 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
         fold = folds[0]
         timing["switch_s"] = time.perf_counter() - clock
         result.binodal = curve("binodal", lambda cont: fold_curve(
-            problem, fold, "gamma", bounds, cont, events=[*crossings, Cusp()]), "cusp")
+            problem, fold, "gamma", bounds, cont, events=[*crossings, Cusp(), Fold("turn")]), ("cusp", "turn"))
         fold.state.destroy()
     timing["total_s"] = sum(timing.values())
     return result

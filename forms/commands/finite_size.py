@@ -59,7 +59,9 @@ def _summary(diagram) -> str:
         box_b = b["f"][i] if b else float("nan")
         lines.append(f"  {gamma:.10g}  {box_s:.12g}  {bulk['spinodal'][i]:.10g}  {box_b:.12g}  {bulk['binodal'][i]:.10g}")
     for point in diagram.codim2:
-        lines.append(f"  {point['kind']} on the {point['curve']} curve at Gamma = {point['gamma']:.10g}, f = {point['f']:.10g}")
+        where = (f"Gamma = {point['gamma']:.10g}" if point["located"] else
+                 f"Gamma between {point['between'][0]:.10g} and {point['between'][1]:.10g} (not located: {point['reason']})")
+        lines.append(f"  {point['kind']} on the {point['curve']} curve at {where}, f = {point['f']:.10g}")
     if not diagram.codim2:
         lines.append("  no codimension-2 point in the range")
     for stop in diagram.stops:
