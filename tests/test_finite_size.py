@@ -1,0 +1,164 @@
+"""The finite-size phase diagram of the interval (forms.finite_size): the branch-point curve against
+the dispersion relation of the 0D closures, the fold curve against folds located on one-parameter
+branches, the fold's convergence rate under refinement, and the same curves under MPI."""
+import math
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from bifurcation.continuation import ContinuationSettings
+from forms import phase_separated as ps
+from forms.finite_size import FiniteSizeSettings, finite_size_diagram, first_pitchfork
+from forms.homogeneous import spinodal
+from forms.parameters import preset
+from forms.spatial import Domain, finite_size_spinodal, spatial_model
+
+PARAMS = preset("fig3")
+LENGTH = 50.0
+
+
+def _interval(cells, degree):
+    return Domain(1, "interval", LENGTH, None, cells, degree)
+
+
+def test_branch_point_curve_is_the_dispersion_relations_spinodal():
+    # The first branch point of the homogeneous branch, continued in Gamma by Moore's system,
+    # against F k^2 + dPhi/dzeta = 0 at k = pi/L from the 0D closures (brentq), at five Gamma.
+    # P2 on h = 1: the discrete k^2 is pi^2/L^2 to ~1e-11, the homogeneous state exact.
+    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=5, binodal=False)
+    diagram = finite_size_diagram(PARAMS, _interval(50, 2), settings)
+    gamma, f = np.array(diagram.spinodal["gamma"]), np.array(diagram.spinodal["f"])
+    assert np.max(np.abs(gamma - np.linspace(0.7, 1.1, 5))) < 1e-9
+    reference = np.array([finite_size_spinodal(PARAMS, math.pi / LENGTH, g) for g in gamma])
+    assert np.max(np.abs(f - reference)) < 1e-8
+    assert np.all(f > np.array(diagram.bulk["spinodal"]))  # the box delays the instability
+    assert not diagram.binodal
+
+
+def _one_parameter_fold(domain, gamma):
+    """The first fold of the cluster branch switched at the first branch point, at fixed gamma."""
+    start = float(spinodal(PARAMS, gamma).f[0]) - 0.005
+    model = spatial_model(PARAMS, domain, start, gamma)
+    point = first_pitchfork(model, start)
+    (branch,) = ps.follow(model, point, (0.5 * start, point.value + 0.01), stability=False, directions=(0,),
+                          switch_settings=ps.SWITCH.__class__(**{**ps.SWITCH.__dict__, "signs": (1,)}))
+    return branch.folds[0]["f"]
+
+
+def test_fold_curve_meets_the_folds_of_one_parameter_branches():
+    domain = _interval(100, 2)
+    settings = FiniteSizeSettings(gamma_min=0.8, gamma_max=1.0, points=3, spinodal=False)
+    diagram = finite_size_diagram(PARAMS, domain, settings)
+    gamma, f = diagram.binodal["gamma"], diagram.binodal["f"]
+    for g, value in zip(gamma, f):
+        assert abs(value - _one_parameter_fold(domain, g)) < 1e-8
+    # the box's fold lies above the bulk binodal (a cluster needs room) and below its spinodal
+    assert np.all(np.array(f) > np.array(diagram.bulk["binodal"]))
+    assert np.all(np.array(f) < np.array(diagram.bulk["spinodal"]))
+
+
+@pytest.mark.parametrize("degree, cells, order", [(1, (100, 200, 400), 2.0), (2, (50, 100, 200), 4.0)])
+def test_fold_curve_converges_at_the_elements_rate(degree, cells, order):
+    # the fold on the curve at Gamma = 0.9 (an event of the continuation from Gamma = 0.9 + 0.005)
+    settings = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False)
+    folds = [finite_size_diagram(PARAMS, _interval(n, degree), settings).binodal["f"][1] for n in cells]
+    rate = math.log2((folds[0] - folds[1]) / (folds[1] - folds[2]))
+    assert abs(rate - order) < 0.1
+
+
+@pytest.mark.mpi
+def test_curves_distributed_equal_serial():
+    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3)
+    domain = _interval(100, 1)
+    distributed = finite_size_diagram(PARAMS, domain, settings, comm=MPI.COMM_WORLD)
+    serial = finite_size_diagram(PARAMS, domain, settings, comm=MPI.COMM_SELF)
+    difference = max(np.max(np.abs(np.array(a[key]) - np.array(b[key])))
+                     for a, b in ((distributed.spinodal, serial.spinodal), (distributed.binodal, serial.binodal))
+                     for key in ("gamma", "f"))
+    difference = MPI.COMM_WORLD.allreduce(difference, op=MPI.MAX)
+    assert difference < 1e-10
+
+
+COUPLING = 0.5
+
+
+def _pitchfork_normal_form():
+    """lambda x + a x y + mu x^3 - x^5 = 0 on one DG0 cell, with the scalar unknown y and the
+    constraint y - x^2 = 0 (symmetric under x -> -x): the trivial branch x = y = 0 has a pitchfork
+    at lambda = 0 for every mu; on y = x^2 the bifurcation equation is lambda x + (a + mu) x^3 - x^5,
+    so the pitchfork is degenerate at mu = -a, its cubic coefficient 6 (a + mu): 6 mu from F_xxx,
+    6 a from the quadratic coupling through y (the second-order term A_uu[v, phi], phi = (0, 2))."""
+    import ufl
+    from dolfinx import fem, mesh
+    from petsc4py import PETSc
+
+    from bifurcation import _compat
+    from bifurcation.problem import BifurcationProblem
+
+    domain = mesh.create_unit_interval(MPI.COMM_SELF, 1)
+    V = _compat.function_space(domain, ("DG", 0))
+    x, v = fem.Function(V), ufl.TestFunction(V)
+    lam, mu = fem.Constant(domain, PETSc.ScalarType(0.0)), fem.Constant(domain, PETSc.ScalarType(1.0))
+    y = fem.Constant(domain, PETSc.ScalarType(0.0))
+    return BifurcationProblem((lam * x + COUPLING * x * y + mu * x**3 - x**5) * v * ufl.dx, x,
+                              {"lambda": lam, "mu": mu}, scalars={"y": y}, constraints=[(y - x**2) * ufl.dx],
+                              functionals={"x": x * ufl.dx})
+
+
+def test_branch_point_curve_and_degenerate_pitchfork_of_the_normal_form():
+    from bifurcation.branch_points import BranchPoint
+    from bifurcation.eigen import Mode
+    from bifurcation.fold_curve import DegeneratePitchfork, branch_point_curve
+    from bifurcation.newton import State
+
+    problem = _pitchfork_normal_form()
+    kernel = problem.x.copy()
+    kernel.set(1.0)
+    point = BranchPoint("pitchfork", 0, "lambda", 0.0, {}, 1, np.zeros(1), 0.0, 0, 1, 0,
+                        [Mode(0.0, kernel, np.zeros(1))], State(problem.x.copy(), np.zeros(1), 0.0))
+    settings = ContinuationSettings(step=0.05, max_step=0.1, max_steps=100, direction=-1, prefix="bif_fold_")
+    curve = branch_point_curve(problem, point, "mu", (-1.0, 1.0), settings, events=[DegeneratePitchfork()])
+    assert curve.stop_reason == "parameter bound" and curve.values("mu")[-1] == -1.0
+    assert np.max(np.abs(curve.values("lambda"))) < 1e-12 and np.max(np.abs(curve.values("x"))) < 1e-12
+    (degenerate,) = curve.events_of("degenerate_pitchfork")
+    assert abs(degenerate.record["parameters"]["mu"] + COUPLING) < 1e-10
+
+
+def _granular_bif(*args):
+    import subprocess
+    import sys
+
+    from conftest import run_env
+
+    return subprocess.run([sys.executable, "-m", "bifurcation", *args], capture_output=True, text=True, env=run_env(),
+                          timeout=600)
+
+
+@pytest.mark.parametrize("args, option", [(["--gamma-min", "0.9", "--gamma-max", "0.8"], "--gamma-max"),
+                                          (["--gamma-min", "0.5"], "--gamma-min"), (["--length", "-1"], "--length"),
+                                          (["--cells", "0"], "--cells"), (["--degree", "3"], "--degree"),
+                                          (["--points", "2"], "--points")])
+def test_command_bad_input_exits_2_with_one_line(args, option):
+    run = _granular_bif("finite-size-diagram", *args)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and option in lines[0], run.stderr
+    assert "allowed" in lines[0] or "choose from" in lines[0] or "at least" in lines[0]
+
+
+def test_command_json(tmp_path):
+    import json
+
+    run = _granular_bif("finite-size-diagram", "--length", "50", "--cells", "50", "--gamma-min", "0.85",
+                        "--gamma-max", "0.95", "--points", "3", "--preset", "fig3", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    data = json.loads((tmp_path / "finite-size-diagram.json").read_text())
+    assert (tmp_path / "finite-size-diagram.png").stat().st_size > 0
+    assert {"spinodal", "binodal", "bulk", "codim2"} <= set(data)
+    gamma = data["bulk"]["gamma"]
+    assert gamma == pytest.approx([0.85, 0.9, 0.95], abs=1e-15)
+    assert data["bulk"]["spinodal"] == pytest.approx([spinodal(PARAMS, g).f[0] for g in gamma], abs=1e-12)
+    reference = [finite_size_spinodal(PARAMS, math.pi / 50, g) for g in data["spinodal"]["gamma"]]
+    assert np.max(np.abs(np.array(data["spinodal"]["f"]) - reference)) < 1e-8
+    assert np.all(np.array(data["binodal"]["f"]) > np.array(data["bulk"]["binodal"]))
+    assert len(data["binodal"]["p"]) == 3 and data["codim2"] == []
