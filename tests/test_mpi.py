@@ -31,17 +31,22 @@ def test_root_writes_once_and_every_rank_reads_it(comm, tmp_path_factory):
 
 
 def test_homogeneous_states_do_not_depend_on_how_the_points_are_split(comm):
-    # Each rank solves its share of a (f, Gamma) grid; gathered, the shares must equal the
-    # whole grid solved at once, bit for bit (points converge independently of each other).
+    # The points of a (f, Gamma) grid, shuffled and cut into three shares per rank (so that one
+    # rank splits the grid too), dealt to the ranks in turn; gathered and put back by index, they
+    # must equal every point solved alone, bit for bit (points converge independently of each
+    # other), and so must the whole grid solved at once.
     params = preset("fig3")
-    f, gamma = np.meshgrid(np.linspace(0.01, 0.999, 23), np.linspace(0.61, 4.0, 7))
-    share = slice(comm.rank, None, comm.size)
-    mine = homogeneous_state(params, f.ravel()[share], gamma.ravel()[share]).p
-    whole = homogeneous_state(params, f.ravel(), gamma.ravel()).p
-    assembled = np.empty_like(whole)
-    for rank, part in enumerate(comm.allgather(mine)):
-        assembled[rank::comm.size] = part
-    assert _agree(comm, np.array_equal(assembled, whole))
+    f, gamma = (a.ravel() for a in np.meshgrid(np.linspace(0.01, 0.999, 23), np.linspace(0.61, 4.0, 7)))
+    order = np.random.default_rng(7).permutation(f.size)
+    shares = np.array_split(order, 3 * comm.size)  # 54, 54 and 53 points on one rank
+    mine = [(share, homogeneous_state(params, f[share], gamma[share]).p) for share in shares[comm.rank::comm.size]]
+    assembled = np.full(f.size, np.nan)
+    for part in comm.allgather(mine):
+        for share, p in part:
+            assembled[share] = p
+    alone = np.array([homogeneous_state(params, f[i], gamma[i]).p for i in range(f.size)]).ravel()
+    whole = homogeneous_state(params, f, gamma).p
+    assert _agree(comm, np.array_equal(assembled, alone) and np.array_equal(whole, alone))
 
 
 def test_ufl_closures_match_numpy(comm):
