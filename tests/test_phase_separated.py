@@ -29,16 +29,31 @@ def test_both_switched_branches_are_inhomogeneous_subcritical_and_stable_after_t
     params = preset("fig3")
     model, point = _branch_point(params, 100.0, 400)
     assert point.kind == "pitchfork"
-    branches = ps.follow(model, point, (0.5, 0.97))
+    branches = ps.follow(model, point, (0.5, 0.97), keep_states=True)
     star = binodal(params, GAMMA)
     assert [b.switched.sign for b in branches] == [1, -1]
     for b in branches:
         assert b.branch.stop_reason == "parameter bound" and b.rows[-1]["f"] == 0.97
         assert b.switched.leaves == -1  # subcritical: the branch leaves towards smaller f
         f = np.array([row["f"] for row in b.rows])
-        contrast = np.array([point.observables["eps_max"] / point.observables["eps_min"] for point in b.branch.points])
-        assert b.contrast == contrast.min() > 1.05  # never back on the homogeneous branch
-        assert contrast[-1] > 1e50  # the cluster's core at close packing: eps_min ~ 1e-57
+        # never back on the homogeneous branch, measured on the kept profiles rather than on the
+        # extremes the branch reports: the density n = 1/zeta spreads over the interval (standard
+        # deviation over the nodes, trapezoid weights: a homogeneous state's is rounding, 1e-16; the
+        # smallest here, at the first point after the switch, measured 4.4e-3), and by Popoviciu's
+        # inequality, var(n) <= (n_max - n_min)^2/4, the reported extremes enclose that spread
+        assert len(b.states) == len(b.branch.points)
+        spread, log_range = [], []
+        for state, at in zip(b.states, b.branch.points):
+            x, u = ps.gathered_profile(model, state.u)
+            n, w = 1 / (1 + np.exp(u)), np.diff(x, prepend=x[0]) / 2 + np.diff(x, append=x[-1]) / 2
+            var = w @ (n - w @ n / w.sum()) ** 2 / w.sum()
+            reported = 1 / (1 + at.observables["eps_min"]) - 1 / (1 + at.observables["eps_max"])
+            assert var <= reported**2 / 4 * (1 + 1e-12)
+            spread.append(math.sqrt(var))
+            log_range.append(np.ptp(u))
+        assert min(spread) > 1e-3
+        assert b.contrast > 1.05 and b.contrast == pytest.approx(math.exp(min(log_range)), rel=1e-12)
+        assert log_range[-1] > math.log(1e50)  # the cluster's core at close packing: eps_min ~ 1e-57
         (fold,) = b.folds
         assert f.min() == pytest.approx(fold["f"], abs=1e-3) and fold["f"] < star.f_gas[0] + 0.05
         # one unstable mode from the branch point to the fold, where the branch gains stability, and
