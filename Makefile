@@ -16,7 +16,7 @@ VENV := .venv
 PYTHON := $(VENV)/bin/python
 MPIRUN := mpirun --allow-run-as-root --oversubscribe
 DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-real python3-mpi4py \
-	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-venv python3-pip \
+	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-pytest-xdist python3-venv python3-pip \
 	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin
 INSTALLED := $(VENV)/.installed
 OUT := results
@@ -47,8 +47,10 @@ run: deps $(INSTALLED)
 
 test: test-serial test-mpi
 
+# One worker per core (pytest-xdist); tests sharing an expensive fixture stay on one worker
+# (tests/conftest.py), the others go one at a time to whichever worker is free.
 test-serial: deps $(INSTALLED)
-	$(PYTHON) -m pytest -p no:cacheprovider --color=no tests
+	$(PYTHON) -m pytest -p no:cacheprovider --color=no -n auto --dist loadgroup tests
 
 # Collective tests on two ranks; rank 1 runs the same tests silently (any failure still fails
 # the run). Each rank gets its own pytest temporary folder so that neither cleans the other's.
