@@ -27,6 +27,12 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "xdist_group(name): run on one pytest-xdist worker (--dist loadgroup)")
 
 
+# The files whose tests take longest (in this order, --durations of the whole suite): handed out
+# first, so that the last test a worker takes is a short one and neither waits long for the other.
+LONGEST = ("test_spatial_mpi.py", "test_round_cluster.py", "hard/test_hard_spatial.py", "test_phase_separated.py",
+           "test_checkpoint.py", "hard/test_hard_properties.py", "test_cli.py", "test_jit_cache.py", "test_jit.py")
+
+
 def _shared(item, folder: Path):
     """The group of the first session- or module-scoped fixture defined in `folder` that the test
     uses (the fixture's name, or its file's), or None."""
@@ -48,6 +54,8 @@ def pytest_collection_modifyitems(config, items):
     if config.getoption("dist", "no") != "loadgroup":
         return
     folder = Path(__file__).resolve().parent
+    rank = lambda item: next((i for i, name in enumerate(LONGEST) if item.nodeid.startswith(f"tests/{name}")), len(LONGEST))
+    items.sort(key=rank)  # stable: the order within a file is kept
     for item in items:
         group = _shared(item, folder)
         if group is not None:

@@ -12,11 +12,21 @@ from conftest import ROOT, run_env
 MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 
 
-def _branches(ranks: int, *args: str) -> dict:
-    command = [*MPIRUN, "-n", str(ranks), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
-    done = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
-    return json.loads(done.stdout)
+def _all_branches(ranks: list[int], *args: str) -> list[dict]:
+    """The JSON of `branches` run with the same arguments on each number of ranks, the runs side by
+    side (independent processes: a free core takes the next)."""
+    commands = [[*MPIRUN, "-n", str(n), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
+                for n in ranks]
+    runs = [subprocess.Popen(command, cwd=ROOT, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for command in commands]
+    try:
+        outputs = [run.communicate(timeout=600) for run in runs]
+    finally:
+        for run in runs:
+            run.kill()
+    for run, (_, stderr) in zip(runs, outputs):
+        assert run.returncode == 0, stderr[-2000:]
+    return [json.loads(stdout) for stdout, _ in outputs]
 
 
 @pytest.mark.parametrize("args", [("--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84",
@@ -24,7 +34,7 @@ def _branches(ranks: int, *args: str) -> dict:
                                   ("--dim", "2", "--length", "16", "--cells", "16", "--f-start", "0.82", "--f-stop", "0.86",
                                    "--no-switch")])
 def test_branch_points_are_the_same_on_1_2_3_ranks(args):
-    runs = [_branches(ranks, *args) for ranks in (1, 2, 3)]
+    runs = _all_branches([1, 2, 3], *args)
     if "--no-switch" not in args:  # the switched branches too: the same points
         switched = [run["branches"] for run in runs]
         assert all(len(branches) == 2 and all(b.get("error") is None and "f" in b for b in branches) for branches in switched)
@@ -87,7 +97,7 @@ HALF_DISK = ("--dim", "2", "--domain", "half-disk", "--length", "16", "--f-start
 @pytest.mark.parametrize("args, switched", [(("--f-stop", "0.85"), [(0, 1), (0, -1)]),
                                             (("--f-stop", "0.915", "--switch-at", "2"), [(2, 1), (2, -1)])])
 def test_half_disk_switched_branches_are_the_same_on_1_and_2_ranks(args, switched):
-    serial, parallel = (_branches(ranks, *HALF_DISK, *args) for ranks in (1, 2))
+    serial, parallel = _all_branches([1, 2], *HALF_DISK, *args)
     assert parallel["domain"]["ranks"] == 2
     label = lambda b: (b["from_branch_point"], b["sign"], b["leaves"], len(b["folds"]))
     assert [label(b) for b in serial["branches"]] == [label(b) for b in parallel["branches"]]
