@@ -6,6 +6,8 @@
 #                   then compare-legs; the chroot is built once per package list, in /var/cache/granular-bif
 # make compare-legs  the Bratu fold, the spinodal and a binodal on both legs, agreeing to 1e-12
 # make run-trixie   make run on both legs, the two phase diagrams compared
+# make test-sid     the same tests in a Debian unstable chroot (dolfinx 0.11), serial and under mpirun -n 2;
+#                   skipped, with one line saying so, on a day when sid's packages cannot be installed
 #
 # Everything runs on Debian's /usr/bin/python3 through a venv that sees Debian's packages
 # (dolfinx, PETSc, SLEPc, MPI come from apt, never from pip).
@@ -21,7 +23,7 @@ DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-r
 INSTALLED := $(VENV)/.installed
 OUT := results
 
-.PHONY: run test test-serial test-mpi test-trixie compare-legs run-trixie bench figures deps clean
+.PHONY: run test test-serial test-mpi test-trixie test-sid compare-legs run-trixie bench figures deps clean
 .DEFAULT_GOAL := run
 
 deps:
@@ -56,14 +58,19 @@ PYTEST_RANK := $(PYTHON) -m pytest -p no:cacheprovider --color=no -m mpi --baset
 test-mpi: deps $(INSTALLED)
 	$(MPIRUN) -n 2 bash -c 'if [ "$$OMPI_COMM_WORLD_RANK" = 0 ]; then exec $(PYTEST_RANK); else exec $(PYTEST_RANK) -q > /dev/null; fi'
 
-# The Debian 13 leg: .ci/trixie builds (or reuses) the chroot for this package list, copies the
-# clone to /src in it and runs the command there; the chroot's venv is /opt/venv, never ours.
-TRIXIE := DEBIAN_PACKAGES="$(DEBIAN_PACKAGES)" .ci/trixie
+# The Debian 13 and unstable legs: .ci/chroot builds (or reuses) the suite's chroot for this
+# package list, copies the clone to /src in it and runs the command there; the chroot's venv is
+# /opt/venv, never ours.
+TRIXIE := DEBIAN_PACKAGES="$(DEBIAN_PACKAGES)" .ci/chroot trixie
+SID := DEBIAN_PACKAGES="$(DEBIAN_PACKAGES)" .ci/chroot sid
 TRIXIE_VENV := make -s VENV=/opt/venv /opt/venv/.installed >&2 &&
 LEGS := $(OUT)/legs
 test-trixie:
 	$(TRIXIE) make VENV=/opt/venv test
 	@$(MAKE) --no-print-directory compare-legs
+
+test-sid:
+	$(SID) make VENV=/opt/venv test
 
 # The Bratu fold, the spinodal and a binodal, printed by both legs; they must agree to 1e-12.
 compare-legs: deps $(INSTALLED)

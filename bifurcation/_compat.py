@@ -16,16 +16,27 @@ __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatt
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
            "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
 
-# The dolfinx.fem.petsc functions spelled the same in 0.5 and 0.9 (assemble_matrix dispatches on
-# an existing Mat in both). apply_lifting and set_bc are not among them (a keyword was renamed;
-# use the functions below), so that a call through `assemble` works on both or fails on both.
-assemble = types.SimpleNamespace(create_vector=_petsc.create_vector, create_matrix=_petsc.create_matrix,
-                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_petsc.assemble_matrix)
-
-
 def _keyword(function, new: str, old: str) -> str:
     """The name under which `function` takes an argument that was renamed from `old` to `new`."""
     return new if new in inspect.signature(function).parameters else old
+
+
+# dolfinx 0.11's create_vector takes the function space(s) (its argument `V`), not the linear
+# form (`L`) as up to 0.10.
+_VECTOR_OF_SPACE = next(iter(inspect.signature(_petsc.create_vector).parameters)) != "L"
+
+
+def _create_vector(form):
+    """A ghosted PETSc Vec laid out as the linear form's test space."""
+    return _petsc.create_vector(form.function_spaces[0] if _VECTOR_OF_SPACE else form)
+
+
+# The dolfinx.fem.petsc functions called alike from 0.5 to 0.11 (assemble_matrix dispatches on an
+# existing Mat in all; create_vector through the bridge above). apply_lifting and set_bc are not
+# among them (a keyword was renamed; use the functions below), so that a call through `assemble`
+# works on all releases or fails on all.
+assemble = types.SimpleNamespace(create_vector=_create_vector, create_matrix=_petsc.create_matrix,
+                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_petsc.assemble_matrix)
 
 
 # dolfinx 0.6 renamed fem.form's form_compiler_params/jit_params to form_compiler_options/
@@ -124,11 +135,15 @@ def rectangle_mesh(comm, lengths, cells, diagonal: str = "crossed"):
 def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
     """(mesh, cell tags, facet tags) from a gmsh model that lives on `rank`.
 
-    model_to_mesh returns a tuple up to dolfinx 0.9 and a MeshData named tuple from 0.10; both
-    start with these three.
+    The module is dolfinx.io.gmshio up to dolfinx 0.9 and dolfinx.io.gmsh from 0.10 (gmshio, kept
+    as an alias in 0.10, is gone in 0.11). model_to_mesh returns a tuple up to 0.9 and a MeshData
+    named tuple from 0.10; both start with these three.
     """
-    from dolfinx.io import gmshio
+    import importlib
+    import importlib.util
 
+    name = "dolfinx.io.gmsh" if importlib.util.find_spec("dolfinx.io.gmsh") else "dolfinx.io.gmshio"
+    gmshio = importlib.import_module(name)
     mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)[:3]
     return _equispaced_coordinates(mesh), cell_tags, facet_tags
 
