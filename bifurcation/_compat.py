@@ -1,8 +1,8 @@
 """Differences between dolfinx versions, detected by feature, never by version string.
 
-Tested with dolfinx 0.5.2 (Debian 12) and 0.9.0 (Debian 13); docs/compat.md tables what
-differs and how each difference is bridged. Everything else in the project calls dolfinx
-through these functions where the two spell a feature differently.
+Tested with dolfinx 0.5.2 (Debian 12), 0.9.0 (Debian 13) and 0.11 (Debian unstable);
+docs/compat.md tables what differs and how each difference is bridged. Everything else in the
+project calls dolfinx through these functions where the releases spell a feature differently.
 """
 from __future__ import annotations
 
@@ -31,12 +31,25 @@ def _create_vector(form):
     return _petsc.create_vector(form.function_spaces[0] if _VECTOR_OF_SPACE else form)
 
 
-# The dolfinx.fem.petsc functions called alike from 0.5 to 0.11 (assemble_matrix dispatches on an
-# existing Mat in all; create_vector through the bridge above). apply_lifting and set_bc are not
+# dolfinx 0.11 renamed assemble_matrix's `diagonal` to `diag`.
+_DIAGONAL = _keyword(_petsc.assemble_matrix, "diag", "diagonal")
+
+
+def _assemble_matrix(*matrix_and_form, bcs=(), diagonal: float = 1.0):
+    """The bilinear form assembled into a new Mat, or into the Mat given first; returns the Mat.
+
+    Rows and columns of Dirichlet dofs are zeroed, with `diagonal` on their diagonal.
+    """
+    return _petsc.assemble_matrix(*matrix_and_form, bcs=list(bcs), **{_DIAGONAL: diagonal})
+
+
+# The dolfinx.fem.petsc functions called alike from 0.5 to 0.11: create_matrix and assemble_vector
+# as they are (assemble_vector dispatches on an existing Vec), create_vector and assemble_matrix
+# (dispatching on an existing Mat) through the bridges above. apply_lifting and set_bc are not
 # among them (a keyword was renamed; use the functions below), so that a call through `assemble`
 # works on all releases or fails on all.
 assemble = types.SimpleNamespace(create_vector=_create_vector, create_matrix=_petsc.create_matrix,
-                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_petsc.assemble_matrix)
+                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_assemble_matrix)
 
 
 # dolfinx 0.6 renamed fem.form's form_compiler_params/jit_params to form_compiler_options/
@@ -184,7 +197,8 @@ def output_function(u):
     V = u.function_space
     mesh = V.mesh
     layout, nodes = V.dofmap.dof_layout, mesh.geometry.cmap.create_dof_layout()
-    same_layout = all(layout.num_entity_dofs(d) == nodes.num_entity_dofs(d) for d in range(mesh.topology.dim + 1))
+    # Dofs on an entity counted from their list: ElementDofLayout.num_entity_dofs is gone in 0.11.
+    same_layout = all(len(layout.entity_dofs(d, 0)) == len(nodes.entity_dofs(d, 0)) for d in range(mesh.topology.dim + 1))
     if layout.num_dofs == 1 or same_layout:
         return u
     out = fem.Function(function_space(mesh, ("Lagrange", geometry_degree(mesh))), name=u.name)

@@ -1,6 +1,7 @@
 """bifurcation._compat on the dolfinx this machine has: each bridge checked on what it must do.
 
-The same tests run on Debian 12 (dolfinx 0.5.2) and Debian 13 (dolfinx 0.9.0, `make test-trixie`).
+The same tests run on Debian 12 (dolfinx 0.5.2), Debian 13 (dolfinx 0.9.0, `make test-trixie`) and
+Debian unstable (dolfinx 0.11, `make test-sid`).
 """
 import numpy as np
 import pytest
@@ -40,6 +41,35 @@ def test_set_bc_and_apply_lifting_take_alpha():
     assert np.allclose(b.getArray()[dofs], 3.0 * (2.0 - 0.5), rtol=1e-15)
     _compat.set_bc(b, [bc], alpha=0.0)  # the default x0: no offset
     assert np.all(b.getArray()[dofs] == 0.0)
+
+
+def test_assemble_matrix_puts_diagonal_on_the_dirichlet_rows():
+    # `diagonal` in dolfinx up to 0.10, `diag` in 0.11; also into an existing Mat.
+    V, dofs, bc = _p1_with_boundary_value(2.0)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = _compat.compile_form(u * v * ufl.dx)
+    free = _compat.assemble.assemble_matrix(a)
+    free.assemble()
+    A = _compat.assemble.create_matrix(a)
+    _compat.assemble.assemble_matrix(A, a, bcs=[bc], diagonal=5.0)
+    A.assemble()
+    n = A.getSize()[0]
+    dense, expected = A.getValues(range(n), range(n)), free.getValues(range(n), range(n))
+    expected[dofs, :] = expected[:, dofs] = 0.0
+    expected[dofs, dofs] = 5.0
+    assert np.allclose(dense, expected, rtol=1e-14, atol=1e-15)
+
+
+def test_create_vector_is_laid_out_as_the_test_space():
+    # 0.11 builds the Vec from the space, older releases from the form: the same layout either way.
+    domain = _compat.interval_mesh(MPI.COMM_SELF, 5, 2.0)
+    V = _compat.function_space(domain, ("Lagrange", 2))
+    L = _compat.compile_form(ufl.TestFunction(V) * ufl.dx)
+    b = _compat.assemble.create_vector(L)
+    assert b.getSize() == 2 * 5 + 1
+    b.set(0.0)
+    _compat.assemble.assemble_vector(b, L)
+    assert b.sum() == pytest.approx(2.0, rel=1e-14)  # the basis sums to 1: the integral of 1 over [0, 2]
 
 
 def test_assemble_offers_only_what_is_spelled_the_same_in_both():
