@@ -21,12 +21,23 @@ def _p1_with_boundary_value(value: float):
     return V, dofs, fem.dirichletbc(PETSc.ScalarType(value), dofs, V)
 
 
-def test_set_bc_and_apply_lifting_take_alpha():
-    V, dofs, bc = _p1_with_boundary_value(2.0)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = _compat.compile_form(u * v * ufl.dx)
+def _dense(A):
+    n = A.getSize()[0]
+    return A.getValues(range(n), range(n))
+
+
+def _mass_matrix(V):
+    """The compiled P1 mass form and its matrix, assembled without boundary conditions."""
+    a = _compat.compile_form(ufl.TrialFunction(V) * ufl.TestFunction(V) * ufl.dx)
     A = _compat.assemble.assemble_matrix(a)
     A.assemble()
+    return a, A
+
+
+def test_set_bc_and_apply_lifting_take_alpha():
+    V, dofs, bc = _p1_with_boundary_value(2.0)
+    v = ufl.TestFunction(V)
+    a, A = _mass_matrix(V)
     x0 = fem.Function(V)
     x0.x.array[:] = 0.5
     b = _compat.assemble.create_vector(_compat.compile_form(v * ufl.dx))
@@ -34,8 +45,7 @@ def test_set_bc_and_apply_lifting_take_alpha():
     _compat.apply_lifting(b, [a], [[bc]], x0=[_compat.petsc_vector(x0)], alpha=3.0)
     lifted = np.zeros(b.getSize())
     lifted[dofs] = 2.0 - 0.5
-    n = b.getSize()
-    expected = -3.0 * A.getValues(range(n), range(n)) @ lifted
+    expected = -3.0 * _dense(A) @ lifted
     assert np.allclose(b.getArray(), expected, rtol=1e-14, atol=1e-14)
     _compat.set_bc(b, [bc], _compat.petsc_vector(x0), alpha=3.0)
     assert np.allclose(b.getArray()[dofs], 3.0 * (2.0 - 0.5), rtol=1e-15)
@@ -46,18 +56,14 @@ def test_set_bc_and_apply_lifting_take_alpha():
 def test_assemble_matrix_puts_diagonal_on_the_dirichlet_rows():
     # `diagonal` in dolfinx up to 0.10, `diag` in 0.11; also into an existing Mat.
     V, dofs, bc = _p1_with_boundary_value(2.0)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = _compat.compile_form(u * v * ufl.dx)
-    free = _compat.assemble.assemble_matrix(a)
-    free.assemble()
+    a, free = _mass_matrix(V)
     A = _compat.assemble.create_matrix(a)
     _compat.assemble.assemble_matrix(A, a, bcs=[bc], diagonal=5.0)
     A.assemble()
-    n = A.getSize()[0]
-    dense, expected = A.getValues(range(n), range(n)), free.getValues(range(n), range(n))
+    expected = _dense(free)
     expected[dofs, :] = expected[:, dofs] = 0.0
     expected[dofs, dofs] = 5.0
-    assert np.allclose(dense, expected, rtol=1e-14, atol=1e-15)
+    assert np.allclose(_dense(A), expected, rtol=1e-14, atol=1e-15)
 
 
 def test_create_vector_is_laid_out_as_the_test_space():
