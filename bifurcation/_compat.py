@@ -181,10 +181,10 @@ def xdmf_file(comm, path, mode: str = "w"):
 def geometry_degree(mesh) -> int:
     """Polynomial degree of the mesh's coordinate element (1 for straight cells).
 
-    The coordinate map's `degree` is the same in both; the UFL route is not (`degree()` is a
+    The coordinate map's `degree` is the same in all releases; the UFL route is not (`degree()` is a
     method of UFL 2022 elements, a property of the basix.ufl elements of UFL 2024).
     """
-    return int(mesh.geometry.cmap.degree)
+    return int(_coordinate_map(mesh).degree)
 
 
 def output_function(u):
@@ -196,7 +196,7 @@ def output_function(u):
     """
     V = u.function_space
     mesh = V.mesh
-    layout, nodes = V.dofmap.dof_layout, mesh.geometry.cmap.create_dof_layout()
+    layout, nodes = V.dofmap.dof_layout, _coordinate_map(mesh).create_dof_layout()
     # Dofs on an entity counted from their list: ElementDofLayout.num_entity_dofs is gone in 0.11.
     same_layout = all(len(layout.entity_dofs(d, 0)) == len(nodes.entity_dofs(d, 0)) for d in range(mesh.topology.dim + 1))
     if layout.num_dofs == 1 or same_layout:
@@ -204,6 +204,13 @@ def output_function(u):
     out = fem.Function(function_space(mesh, ("Lagrange", geometry_degree(mesh))), name=u.name)
     out.interpolate(u)
     return out
+
+
+def _coordinate_map(mesh):
+    """The mesh's (single) coordinate map: `geometry.cmaps[0]` where there is a list (deprecating
+    `geometry.cmap` in 0.11), else `geometry.cmap`."""
+    geometry = mesh.geometry
+    return geometry.cmaps[0] if hasattr(geometry, "cmaps") else geometry.cmap
 
 
 def owned_size(V) -> int:
