@@ -1,8 +1,8 @@
 """Differences between dolfinx versions, detected by feature, never by version string.
 
-Tested with dolfinx 0.5.2 (Debian 12) and 0.9.0 (Debian 13); docs/compat.md tables what
-differs and how each difference is bridged. Everything else in the project calls dolfinx
-through these functions where the two spell a feature differently.
+Tested with dolfinx 0.5.2 (Debian 12), 0.9.0 (Debian 13) and 0.11 (Debian unstable);
+docs/compat.md tables what differs and how each difference is bridged. Everything else in the
+project calls dolfinx through these functions where the releases spell a feature differently.
 """
 from __future__ import annotations
 
@@ -16,16 +16,40 @@ __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatt
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
            "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
 
-# The dolfinx.fem.petsc functions spelled the same in 0.5 and 0.9 (assemble_matrix dispatches on
-# an existing Mat in both). apply_lifting and set_bc are not among them (a keyword was renamed;
-# use the functions below), so that a call through `assemble` works on both or fails on both.
-assemble = types.SimpleNamespace(create_vector=_petsc.create_vector, create_matrix=_petsc.create_matrix,
-                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_petsc.assemble_matrix)
-
-
 def _keyword(function, new: str, old: str) -> str:
     """The name under which `function` takes an argument that was renamed from `old` to `new`."""
     return new if new in inspect.signature(function).parameters else old
+
+
+# dolfinx 0.11's create_vector takes the function space(s) (its argument `V`), not the linear
+# form (`L`) as up to 0.10.
+_VECTOR_OF_SPACE = next(iter(inspect.signature(_petsc.create_vector).parameters)) != "L"
+
+
+def _create_vector(form):
+    """A ghosted PETSc Vec laid out as the linear form's test space."""
+    return _petsc.create_vector(form.function_spaces[0] if _VECTOR_OF_SPACE else form)
+
+
+# dolfinx 0.11 renamed assemble_matrix's `diagonal` to `diag`.
+_DIAGONAL = _keyword(_petsc.assemble_matrix, "diag", "diagonal")
+
+
+def _assemble_matrix(*matrix_and_form, bcs=(), diagonal: float = 1.0):
+    """The bilinear form assembled into a new Mat, or into the Mat given first; returns the Mat.
+
+    Rows and columns of Dirichlet dofs are zeroed, with `diagonal` on their diagonal.
+    """
+    return _petsc.assemble_matrix(*matrix_and_form, bcs=list(bcs), **{_DIAGONAL: diagonal})
+
+
+# The dolfinx.fem.petsc functions called alike from 0.5 to 0.11: create_matrix and assemble_vector
+# as they are (assemble_vector dispatches on an existing Vec), create_vector and assemble_matrix
+# (dispatching on an existing Mat) through the bridges above. apply_lifting and set_bc are not
+# among them (a keyword was renamed; use the functions below), so that a call through `assemble`
+# works on all releases or fails on all.
+assemble = types.SimpleNamespace(create_vector=_create_vector, create_matrix=_petsc.create_matrix,
+                                 assemble_vector=_petsc.assemble_vector, assemble_matrix=_assemble_matrix)
 
 
 # dolfinx 0.6 renamed fem.form's form_compiler_params/jit_params to form_compiler_options/
@@ -124,11 +148,15 @@ def rectangle_mesh(comm, lengths, cells, diagonal: str = "crossed"):
 def gmsh_model_to_mesh(model, comm, rank: int, gdim: int):
     """(mesh, cell tags, facet tags) from a gmsh model that lives on `rank`.
 
-    model_to_mesh returns a tuple up to dolfinx 0.9 and a MeshData named tuple from 0.10; both
-    start with these three.
+    The module is dolfinx.io.gmshio up to dolfinx 0.9 and dolfinx.io.gmsh from 0.10 (gmshio, kept
+    as an alias in 0.10, is gone in 0.11). model_to_mesh returns a tuple up to 0.9 and a MeshData
+    named tuple from 0.10; both start with these three.
     """
-    from dolfinx.io import gmshio
+    import importlib
+    import importlib.util
 
+    name = "dolfinx.io.gmsh" if importlib.util.find_spec("dolfinx.io.gmsh") else "dolfinx.io.gmshio"
+    gmshio = importlib.import_module(name)
     mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)[:3]
     return _equispaced_coordinates(mesh), cell_tags, facet_tags
 
@@ -153,10 +181,10 @@ def xdmf_file(comm, path, mode: str = "w"):
 def geometry_degree(mesh) -> int:
     """Polynomial degree of the mesh's coordinate element (1 for straight cells).
 
-    The coordinate map's `degree` is the same in both; the UFL route is not (`degree()` is a
+    The coordinate map's `degree` is the same in all releases; the UFL route is not (`degree()` is a
     method of UFL 2022 elements, a property of the basix.ufl elements of UFL 2024).
     """
-    return int(mesh.geometry.cmap.degree)
+    return int(_coordinate_map(mesh).degree)
 
 
 def output_function(u):
@@ -168,13 +196,21 @@ def output_function(u):
     """
     V = u.function_space
     mesh = V.mesh
-    layout, nodes = V.dofmap.dof_layout, mesh.geometry.cmap.create_dof_layout()
-    same_layout = all(layout.num_entity_dofs(d) == nodes.num_entity_dofs(d) for d in range(mesh.topology.dim + 1))
+    layout, nodes = V.dofmap.dof_layout, _coordinate_map(mesh).create_dof_layout()
+    # Dofs on an entity counted from their list: ElementDofLayout.num_entity_dofs is gone in 0.11.
+    same_layout = all(len(layout.entity_dofs(d, 0)) == len(nodes.entity_dofs(d, 0)) for d in range(mesh.topology.dim + 1))
     if layout.num_dofs == 1 or same_layout:
         return u
     out = fem.Function(function_space(mesh, ("Lagrange", geometry_degree(mesh))), name=u.name)
     out.interpolate(u)
     return out
+
+
+def _coordinate_map(mesh):
+    """The mesh's (single) coordinate map: `geometry.cmaps[0]` where there is a list (deprecating
+    `geometry.cmap` in 0.11), else `geometry.cmap`."""
+    geometry = mesh.geometry
+    return geometry.cmaps[0] if hasattr(geometry, "cmaps") else geometry.cmap
 
 
 def owned_size(V) -> int:

@@ -1,6 +1,7 @@
 """bifurcation._compat on the dolfinx this machine has: each bridge checked on what it must do.
 
-The same tests run on Debian 12 (dolfinx 0.5.2) and Debian 13 (dolfinx 0.9.0, `make test-trixie`).
+The same tests run on Debian 12 (dolfinx 0.5.2), Debian 13 (dolfinx 0.9.0, `make test-trixie`) and
+Debian unstable (dolfinx 0.11, `make test-sid`).
 """
 import numpy as np
 import pytest
@@ -20,12 +21,23 @@ def _p1_with_boundary_value(value: float):
     return V, dofs, fem.dirichletbc(PETSc.ScalarType(value), dofs, V)
 
 
-def test_set_bc_and_apply_lifting_take_alpha():
-    V, dofs, bc = _p1_with_boundary_value(2.0)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = _compat.compile_form(u * v * ufl.dx)
+def _dense(A):
+    n = A.getSize()[0]
+    return A.getValues(range(n), range(n))
+
+
+def _mass_matrix(V):
+    """The compiled P1 mass form and its matrix, assembled without boundary conditions."""
+    a = _compat.compile_form(ufl.TrialFunction(V) * ufl.TestFunction(V) * ufl.dx)
     A = _compat.assemble.assemble_matrix(a)
     A.assemble()
+    return a, A
+
+
+def test_set_bc_and_apply_lifting_take_alpha():
+    V, dofs, bc = _p1_with_boundary_value(2.0)
+    v = ufl.TestFunction(V)
+    a, A = _mass_matrix(V)
     x0 = fem.Function(V)
     x0.x.array[:] = 0.5
     b = _compat.assemble.create_vector(_compat.compile_form(v * ufl.dx))
@@ -33,13 +45,37 @@ def test_set_bc_and_apply_lifting_take_alpha():
     _compat.apply_lifting(b, [a], [[bc]], x0=[_compat.petsc_vector(x0)], alpha=3.0)
     lifted = np.zeros(b.getSize())
     lifted[dofs] = 2.0 - 0.5
-    n = b.getSize()
-    expected = -3.0 * A.getValues(range(n), range(n)) @ lifted
+    expected = -3.0 * _dense(A) @ lifted
     assert np.allclose(b.getArray(), expected, rtol=1e-14, atol=1e-14)
     _compat.set_bc(b, [bc], _compat.petsc_vector(x0), alpha=3.0)
     assert np.allclose(b.getArray()[dofs], 3.0 * (2.0 - 0.5), rtol=1e-15)
     _compat.set_bc(b, [bc], alpha=0.0)  # the default x0: no offset
     assert np.all(b.getArray()[dofs] == 0.0)
+
+
+def test_assemble_matrix_puts_diagonal_on_the_dirichlet_rows():
+    # `diagonal` in dolfinx up to 0.10, `diag` in 0.11; also into an existing Mat.
+    V, dofs, bc = _p1_with_boundary_value(2.0)
+    a, free = _mass_matrix(V)
+    A = _compat.assemble.create_matrix(a)
+    _compat.assemble.assemble_matrix(A, a, bcs=[bc], diagonal=5.0)
+    A.assemble()
+    expected = _dense(free)
+    expected[dofs, :] = expected[:, dofs] = 0.0
+    expected[dofs, dofs] = 5.0
+    assert np.allclose(_dense(A), expected, rtol=1e-14, atol=1e-15)
+
+
+def test_create_vector_is_laid_out_as_the_test_space():
+    # 0.11 builds the Vec from the space, older releases from the form: the same layout either way.
+    domain = _compat.interval_mesh(MPI.COMM_SELF, 5, 2.0)
+    V = _compat.function_space(domain, ("Lagrange", 2))
+    L = _compat.compile_form(ufl.TestFunction(V) * ufl.dx)
+    b = _compat.assemble.create_vector(L)
+    assert b.getSize() == 2 * 5 + 1
+    b.set(0.0)
+    _compat.assemble.assemble_vector(b, L)
+    assert b.sum() == pytest.approx(2.0, rel=1e-14)  # the basis sums to 1: the integral of 1 over [0, 2]
 
 
 def test_assemble_offers_only_what_is_spelled_the_same_in_both():
