@@ -42,9 +42,9 @@ them by a front-shape term. A constant offset in d changes C, not the slope, so 
 the lever rule's width also drifts a little with L (f_gas approaches the area rule's as the gas
 grows), which shows as a 1% shorter xi.
 
-Mesh check. Every lambda is at 4 cells per diameter (P1, `cluster_state`'s element); at the two
-shortest boxes the same state is also solved at 8 and 16: the relative change 4 -> 8 estimates
-the discretisation error, and the ratio of successive changes gives the observed order (P1: 2).
+Mesh check. Every lambda is at 4 cells per diameter (P1, `cluster_state`'s element), and every
+centred state is also solved at 8 and 16: the relative change 4 -> 8 estimates the discretisation
+error, and the ratio of successive changes gives the observed order (P1: 2).
 
 Fit. ln lambda = a - d/xi_fit by least squares; xi_fit against gas_decay_length.
 
@@ -67,7 +67,6 @@ from studies._common import run_study
 GAMMA, FILLING = 0.9, 0.8
 LENGTHS = (40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
 QUICK_LENGTHS = (40.0, 60.0, 80.0)
-REFINED = 2  # the first REFINED lengths are also solved at twice the cells per diameter
 
 
 def local_filling(model, u) -> tuple[np.ndarray, np.ndarray]:
@@ -121,10 +120,11 @@ def analysed(params, length: float, cells_per_diameter: int = 4, flip: bool = Fa
             "lifetime": 1.0 / rate if rate > 0 else math.inf, "seconds": time.perf_counter() - started}
 
 
-def fitted(rows: list[dict], width: str = "d") -> dict:
-    """ln lambda = a - d/xi_fit over rows by least squares: returns xi_fit, a and the largest residual."""
+def fitted(rows: list[dict], width: str = "d", rate: str = "lambda") -> dict:
+    """ln lambda = a - d/xi_fit over rows by least squares (the rows' `width` and `rate` keys):
+    returns xi_fit, a, the largest residual and the e-folds of lambda spanned."""
     d = np.array([row[width] for row in rows])
-    log_rate = np.log([row["lambda"] for row in rows])
+    log_rate = np.log([row[rate] for row in rows])
     slope, intercept = np.polyfit(d, log_rate, 1)
     residual = log_rate - (intercept + slope * d)
     return {"xi_fit": -1.0 / slope, "a": intercept, "max_residual": float(np.max(np.abs(residual))),
@@ -146,11 +146,11 @@ def compute(points: int = len(LENGTHS)) -> dict:
     # flip=False: `two_front_state`'s one-cluster state has its cluster at the half box's far end,
     # so the unflipped mirror is the centred cluster with gas at both walls (checked by gas_layer)
     rows = [analysed(params, length) for length in lengths]
-    for row in rows[:REFINED]:
+    for row in rows:
         row.update(refined(params, row))
     walls = [analysed(params, length, flip=True) for length in lengths]
     return {"preset": "fig3", "gamma": GAMMA, "f": FILLING, "xi_gas": ps.gas_decay_length(params, GAMMA),
-            "rows": rows, "fit": fitted(rows), "fit_lever": fitted(rows, "d_lever"),
+            "rows": rows, "fit": fitted(rows), "fit_16": fitted(rows, rate="lambda_16"), "fit_lever": fitted(rows, "d_lever"),
             "clusters_at_walls": walls, "fit_clusters_at_walls": fitted(walls),
             "fit_clusters_at_walls_width": fitted(walls, "cluster_width")}
 
