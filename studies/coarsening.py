@@ -23,7 +23,9 @@ front-image distance through the phase at the walls: a maximum, lambda ~ C exp(-
 * Clusters at both walls: the slide is the gas layer's, d is fixed by the mass, and the
   front-image distance goes through the cluster (its total width w = L - d). The cluster sits
   at close packing, where F diverges and Phi vanishes; the area rule gives no decay length for
-  it, and its rate is measured here (fitted against w and d), not predicted.
+  it, and its rate is measured here (fitted against w and d), not predicted. Its core has no
+  plateau either: eps = zeta - 1 falls exponentially towards the wall, and the rate is compared
+  with eps there (eps_min, the ln-ln slope): a rate proportional to the core's density deficit.
 
 Method. For each L the two-front state is `forms.reflection.two_front_state` (the stable
 one-cluster state of [0, L/2], mirrored about L/2 and corrected by Newton on [0, L]). Its
@@ -46,7 +48,9 @@ Mesh check. Every lambda is at 4 cells per diameter (P1, `cluster_state`'s eleme
 centred state is also solved at 8 and 16: the relative change 4 -> 8 estimates the discretisation
 error, and the ratio of successive changes gives the observed order (P1: 2).
 
-Fit. ln lambda = a - d/xi_fit by least squares; xi_fit against gas_decay_length.
+Fit. ln lambda = a - d/xi_fit by least squares; xi_fit against gas_decay_length. The prefactor C
+varies slowly with d, which a global fit folds into the slope; the local decay lengths between
+consecutive boxes (at 16 cells per diameter) are free of it and show the approach to xi.
 
 `python -m studies.coarsening --out DIR` writes coarsening.json and coarsening.png; with CI set
 (or --quick) three boxes instead of seven.
@@ -96,7 +100,8 @@ def gas_layer(model, state, length: float) -> dict:
     # from either front to its image across its wall
     gas_at_walls = bool(filling[0] < 0.5 * (f_gas + f_cluster))
     inner = float(fronts[1] - fronts[0])
-    return {"gas_at_walls": gas_at_walls, "f_gas": f_gas, "f_cluster": f_cluster, "fronts": fronts.tolist(),
+    return {"gas_at_walls": gas_at_walls, "f_gas": f_gas, "f_cluster": f_cluster, "eps_min": coexistence["eps_min"],
+            "fronts": fronts.tolist(),
             "d": length - inner if gas_at_walls else inner, "cluster_width": inner if gas_at_walls else length - inner,
             "d_lever": length * (f_cluster - FILLING) / (f_cluster - f_gas)}
 
@@ -140,6 +145,13 @@ def refined(params, row: dict) -> dict:
             "observed_order": math.log2(changes[0] / changes[1]) if changes[1] > 0 else math.inf}
 
 
+def local_decay_lengths(rows: list[dict], width: str = "d", rate: str = "lambda") -> list[float]:
+    """-(d_{i+1} - d_i)/(ln lambda_{i+1} - ln lambda_i) between consecutive rows: the decay length
+    free of a prefactor that varies slowly with d."""
+    d = np.array([row[width] for row in rows])
+    return (-np.diff(d) / np.diff(np.log([row[rate] for row in rows]))).tolist()
+
+
 def compute(points: int = len(LENGTHS)) -> dict:
     params = preset("fig3")
     lengths = LENGTHS if points == len(LENGTHS) else QUICK_LENGTHS
@@ -151,8 +163,13 @@ def compute(points: int = len(LENGTHS)) -> dict:
     walls = [analysed(params, length, flip=True) for length in lengths]
     return {"preset": "fig3", "gamma": GAMMA, "f": FILLING, "xi_gas": ps.gas_decay_length(params, GAMMA),
             "rows": rows, "fit": fitted(rows), "fit_16": fitted(rows, rate="lambda_16"), "fit_lever": fitted(rows, "d_lever"),
+            "local_xi": local_decay_lengths(rows, rate="lambda_16"),
             "clusters_at_walls": walls, "fit_clusters_at_walls": fitted(walls),
-            "fit_clusters_at_walls_width": fitted(walls, "cluster_width")}
+            "fit_clusters_at_walls_width": fitted(walls, "cluster_width"),
+            "local_xi_clusters_at_walls_width": local_decay_lengths(walls, "cluster_width"),
+            # the wall clusters' rate against their core's density at the wall (ln-ln slope)
+            "rate_against_eps_min_clusters_at_walls": float(np.polyfit(np.log([row["eps_min"] for row in walls]),
+                                                                       np.log([row["lambda"] for row in walls]), 1)[0])}
 
 
 def plot(data: dict):

@@ -58,6 +58,9 @@ def test_the_fitted_decay_length_is_the_gas_decay_length_over_three_e_folds(para
     xi = ps.gas_decay_length(params, coarsening.GAMMA)
     assert fit["xi_fit"] == pytest.approx(xi, rel=0.05)
     assert fit["max_residual"] < 0.05  # the three points lie on one exponential
+    # the prefactor's slow drift fades with d: the longer pair's local decay length is the closer
+    shorter, longer = (abs(local - xi) for local in coarsening.local_decay_lengths(rows))
+    assert longer < shorter
 
 
 def test_lambda_converges_at_second_order_under_refinement(rows, refined):
