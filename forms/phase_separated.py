@@ -262,7 +262,7 @@ def cluster_state(params, length: float, f: float, gamma: float, cells_per_diame
 
     The homogeneous branch is continued from 0.005 below the bulk spinodal to its first branch
     point, the cos(pi x/L) mode (checked: the count goes from 0 to 1 there), and the branch
-    switched there (the cluster at x = 0) is followed through its fold to f, up to `upper`
+    switched there (the one whose cluster sits at the wall x = length) is followed through its fold to f, up to `upper`
     (default 0.01 beyond f or the branch point, whichever is larger), with up to 2 L points (the
     branch takes ~L points from its branch point to f = 0.8 at Gamma = 0.9).
 

@@ -38,8 +38,9 @@ def mirror_coordinates(x: np.ndarray, length: float, copies: int, flip: bool) ->
 def mirrored(source: SpatialModel, state: State, copies: int = 2, flip: bool = False) -> tuple[SpatialModel, State]:
     """The state of `source` (1D interval [0, l]) mirrored onto [0, copies * l]: returns the new
     model (copies x the cells, the same degree, parameters, unknown and mass; loaded with the
-    state) and the state. `flip` starts with the mirror image: a cluster at x = 0 then becomes a
-    cluster in the centre of two copies instead of one at each wall."""
+    state) and the state. `flip` starts with the mirror image: a cluster at the source's wall x = l
+    (where `forms.phase_separated.cluster_state` puts it) becomes one at each wall of two copies
+    instead of one in their centre."""
     domain = source.domain
     if domain.dim != 1 or domain.shape != "interval":
         raise InputError(f"mirrored needs a 1D interval, got {domain.dim}D {domain.shape!r}")
@@ -75,7 +76,8 @@ MIRROR_NEWTON = {"max_iterations": 3, "step_tolerance": 1e-12}
 def two_front_state(params, length: float, f: float, gamma: float, cells_per_diameter: int = 4,
                     flip: bool = False) -> tuple[SpatialModel, State]:
     """The two-front state at filling f on [0, length]: the stable one-cluster state of [0, length/2]
-    mirrored (clusters at both walls; with `flip` one cluster in the centre), corrected by Newton at
+    mirrored (one cluster in the centre with gas at both walls; with `flip` a cluster at each wall
+    and the gas between them), corrected by Newton at
     fixed f on the full domain. Returns (model, state), the state loaded.
 
     The mirrored state is a steady state of the full domain already: Newton must converge within

@@ -181,7 +181,7 @@ def test_front_interaction_decays_like_exp_minus_d_over_xi():
     rates, widths = [], []
     for length in (LENGTH, 2 * LENGTH):
         f_gas, two = _analysed(length)
-        widths.append(length * (1 - FILLING) / (1 - f_gas))  # the gas layer between the two clusters
+        widths.append(length * (1 - FILLING) / (1 - f_gas))  # the gas beside the centred cluster, both walls' layers
         rates.append(two.eigenvalues[0].real)
     assert rates[0] > 0 and rates[1] > 0
     predicted = math.exp(-(widths[1] - widths[0]) / xi)  # 5.4e-5 here
