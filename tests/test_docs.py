@@ -12,8 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
-# options of the other programs that the documents show: mpirun's and venv's
-FOREIGN = {"--allow-run-as-root", "--oversubscribe", "--system-site-packages"}
+# options of the other programs that the documents show: mpirun's, venv's, srun's and sbatch's
+FOREIGN = {"--allow-run-as-root", "--oversubscribe", "--system-site-packages", "--mpi", "--ntasks", "--time"}
 
 FENCE = re.compile(r"^```[^\n]*\n(.*?)^```", re.S | re.M)
 PROGRAM = re.compile(r"(?:\S*/)?granular-bif(?=\s|$)|python3? -m bifurcation(?=\s|$)")
@@ -36,7 +36,8 @@ def _code(text: str) -> list[str]:
             block = []
         previous = line
     pieces.append("\n".join(block))
-    return [line for piece in pieces for line in piece.splitlines()]
+    # a shell command continued over lines ("\" at the end) is one command
+    return [line for piece in pieces for line in re.sub(r"\\\n\s*", " ", piece).splitlines()]
 
 
 def _arguments(line: str, start: int) -> list[str]:
@@ -113,7 +114,7 @@ def test_the_extraction_finds_the_examples():
     readme = ROOT / "README.md"
     shown = [argv for path, argv in _commands() if path == readme.relative_to(ROOT)]
     assert ["homogeneous", "--preset", "fig2", "--f", "0.8", "--gamma", "0.9"] in shown
-    assert ["homogeneous-branch", "--preset", "fig2", "--gamma", "0.9"] in shown  # the one after mpirun
+    assert ["branches", "--dim", "2", "--length", "40", "--cells", "80"] in shown  # the one after mpirun
     assert ("README.md", "fig1", ["--out", "results/fig1"]) in [(str(p), s, a) for p, s, a in _studies()]
 
 

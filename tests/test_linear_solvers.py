@@ -110,12 +110,30 @@ def test_an_iterative_solver_that_cannot_converge_says_so():
     # three Krylov iterations and no refinement cannot reach the bordered tolerance: a LinAlgError
     # naming the KSP's reason, not an unconverged result
     system = LinearSystem(neumann_bratu_problem(300, comm=MPI.COMM_SELF), "lambda", prefix="bif_test_fail_",
-                          solver_settings=LinearSolverSettings("bordering", max_iterations=3, max_refinements=0))
+                          solver_settings=LinearSolverSettings("bordering", max_iterations=3, max_refinements=0,
+                                                               fallback=False))
     system.residual()
     system.jacobian()
     s = Bordered(system)
     with pytest.raises(np.linalg.LinAlgError, match="KSP reason -3"):
         system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    system.destroy()
+
+
+@pytest.mark.parametrize("strategy", ["bordering", "krylov"])
+def test_a_failed_iterative_solve_falls_back_to_the_direct_one_and_counts_it(strategy):
+    # the same starved solver, with its fallback: the exactly singular Neumann system is solved
+    # directly, to the dense solve's accuracy, and the fallback is counted
+    problem = neumann_bratu_problem(300, comm=MPI.COMM_SELF)
+    system = LinearSystem(problem, "lambda", prefix=f"bif_test_fallback_{strategy}_",
+                          solver_settings=LinearSolverSettings(strategy, max_iterations=3, max_refinements=0))
+    system.residual()
+    system.jacobian()
+    s = Bordered(system)
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    M, rhs = s.dense()
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    assert system.counts["fallbacks"] == 1
     system.destroy()
 
 

@@ -1,5 +1,6 @@
 """Hard cases of the spatial problem: a box of 1e4 diameters next to the bulk spinodal, and fronts
-too thin for the mesh (a warning that says how many cells resolve them, not a wrong answer)."""
+too thin for the mesh (a stop that says up to which f the mesh resolves the run and how many
+cells the rest needs, not branch points of the mesh)."""
 import json
 import subprocess
 import sys
@@ -24,12 +25,17 @@ def test_box_of_1e4_diameters_next_to_the_bulk_spinodal():
     assert abs(first["f"] - first["f_analytic"]) < 1e-10 and first["parameter_error"] < 1e-10
 
 
-def test_fronts_too_thin_for_the_mesh_give_a_warning_and_the_resolved_modes_stay_right():
-    data, stderr = _branches("--sigma", "1e-3", "--length", "20", "--cells", "80", "--f-start", "0.8",
-                             "--f-stop", "0.82")
-    warning = [line for line in stderr.splitlines() if "too coarse" in line]
-    assert len(warning) == 1 and "cells per wavelength" in warning[0]
-    assert data["resolution"]["cells_per_wavelength"] < 10
+def test_fronts_too_thin_for_the_mesh_stop_where_the_mesh_stops_resolving_and_the_resolved_modes_stay_right():
+    args = ["--sigma", "1e-3", "--length", "20", "--cells", "80", "--f-start", "0.8"]
+    done = subprocess.run([sys.executable, "-m", "bifurcation", "branches", *args, "--f-stop", "0.82"], cwd=ROOT,
+                          env=run_env(), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 3
+    (line,) = done.stderr.strip().splitlines()
+    assert "needs --cells" in line
+    limit = float(line.split("--f-stop ")[1].split(")")[0])
+    assert 0.8 < limit < 0.82
+    data, _ = _branches(*args, "--f-stop", f"{limit - 1e-6:.8f}", "--no-switch")
+    assert data["resolution"]["cells_per_wavelength"] >= 10
     first = data["bifurcations"][0]  # the longest mode is resolved: its branch point is right
     assert first["mode"] == "cos(1 pi x/L)" and abs(first["f"] - first["f_analytic"]) < 1e-5
 
