@@ -34,10 +34,32 @@ def _matrices(domain: Domain, quadrature_degree=None):
     return model, out
 
 
-def _relative_difference(A, B) -> float:
-    difference = A.copy()
-    difference.axpy(-1.0, B)
-    return difference.norm() / B.norm()
+# fields in which the matrices are compared: v^T A w does not depend on how the mesh is numbered
+# or partitioned, which each new mesh may do differently under MPI. They vary from node to node
+# (wavelengths below the cells' size), so that every entry's error shows, as in the matrices
+FIELDS = (lambda x: np.sin(7.3 * x[0] + 11.1 * x[1]), lambda x: np.cos(5.1 * x[0] - 9.7 * x[1]),
+          lambda x: np.sin(3.3 * x[0] * x[1] + 1.0))
+
+
+def _values(model, A) -> np.ndarray:
+    """v_i^T A v_j for the FIELDS interpolated on the model's space."""
+    from dolfinx import fem
+
+    V = model.problem.u.function_space
+    functions = [fem.Function(V) for _ in FIELDS]  # kept: each Vec below views its Function's array
+    for function, field in zip(functions, FIELDS):
+        function.interpolate(field)
+    vectors = [_compat.petsc_vector(function) for function in functions]
+    work = vectors[0].duplicate()
+    values = []
+    for v in vectors:
+        A.mult(v, work)
+        values.extend(work.dot(w) for w in vectors)
+    return np.array(values)
+
+
+def _relative_difference(a, b) -> float:
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
 @pytest.mark.mpi
@@ -49,9 +71,12 @@ def test_rule_is_exact_for_the_homogeneous_jacobian_and_mass(domain):
     model, default = _matrices(domain)
     curved = _compat.geometry_degree(model.mesh) > 1
     degree = default_quadrature_degree(domain.degree, _compat.geometry_degree(model.mesh))
-    _, higher = _matrices(domain, degree + 4)
+    default = [_values(model, A) for A in default]
+    higher_model, higher = _matrices(domain, degree + 4)
+    higher = [_values(higher_model, A) for A in higher]
     # the check can fail: a lower rule is not exact (on curved cells the straight cells' 2p)
-    _, lower = _matrices(domain, degree - (2 if curved else 1))
+    lower_model, lower = _matrices(domain, degree - (2 if curved else 1))
+    lower = [_values(lower_model, A) for A in lower]
     # on curved cells the stiffness integrand holds the inverse of the coordinate map's Jacobian, a
     # rational function no rule integrates exactly: there the mass alone is exact
     for A, B, C in list(zip(default, higher, lower))[1 if curved else 0:]:
