@@ -185,11 +185,10 @@ class FallbackSolver:
         return self._direct.solve(f, g, transpose)
 
     def _check_memory(self, error) -> None:
-        from bifurcation.resources import available_bytes, estimated_bytes
+        from bifurcation.resources import memory_on_this_node
 
         n = self.J.getSize()[0]
-        need = estimated_bytes(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().size)
-        have = available_bytes()
+        need, have = memory_on_this_node(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().tompi4py())
         if have is not None and need > have:
             raise np.linalg.LinAlgError(f"{error}; a direct factorisation to fall back on would need an estimated "
                                         f"{need / 1e9:.3g} GB, more than the {have / 1e9:.3g} GB available") from None

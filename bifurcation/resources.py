@@ -16,7 +16,8 @@ import math
 
 from bifurcation.errors import InputError
 
-__all__ = ["BASE_BYTES", "BYTES_PER_NONZERO", "estimated_bytes", "available_bytes", "check_memory"]
+__all__ = ["BASE_BYTES", "BYTES_PER_NONZERO", "estimated_bytes", "available_bytes", "memory_on_this_node",
+           "check_memory"]
 
 BASE_BYTES = 120e6  # one rank's interpreter, dolfinx, PETSc and SLEPc, before any mesh
 BYTES_PER_NONZERO = 500.0  # per nonzero of a Jacobian row, per unknown (3.5 kB / 7 nonzeros, measured)
@@ -54,17 +55,20 @@ def _ranks_here(comm) -> int:
         local.Free()
 
 
-def check_memory(what: str, unknowns: float, nonzeros_per_row: float, comm=None, advice: str = "") -> float:
-    """Refuse (InputError, one line) a run estimated to need more memory than this node has left;
-    returns the estimate in bytes. The estimate is shared evenly by the ranks, and each node has
-    to hold its ranks' part (every node is taken to be like this one)."""
+def memory_on_this_node(unknowns: float, nonzeros_per_row: float, comm=None) -> tuple[float, float | None]:
+    """(this node's share of the run's estimated peak memory, the bytes this node has available or
+    None where unknown). The estimate is shared evenly by the ranks, and each node holds its ranks'
+    part (every node is taken to be like this one)."""
     ranks = 1 if comm is None else comm.size
     need = estimated_bytes(unknowns, nonzeros_per_row, ranks)
-    have = available_bytes()
-    if have is None:
-        return need
-    here = need * _ranks_here(comm) / ranks
-    if here > have:
+    return need * _ranks_here(comm) / ranks, available_bytes()
+
+
+def check_memory(what: str, unknowns: float, nonzeros_per_row: float, comm=None, advice: str = "") -> float:
+    """Refuse (InputError, one line) a run estimated to need more memory than this node has left;
+    returns this node's share of the estimate in bytes."""
+    here, have = memory_on_this_node(unknowns, nonzeros_per_row, comm)
+    if have is not None and here > have:
         raise InputError(f"{what}: about {unknowns:.3g} unknowns need an estimated {here / 1e9:.3g} GB on this node, "
                          f"which has {have / 1e9:.3g} GB available{'; ' + advice if advice else ''}")
-    return need
+    return here

@@ -494,12 +494,11 @@ CELLS_PER_WAVELENGTH = 10  # fewer, and P1's k^2 of a mode is off by more than 3
 def linear_solver(settings: BranchesSettings, domain: Domain, comm=None):
     """The `bifurcation.linear_solvers.LinearSolverSettings` that settings.solver names on `domain`."""
     from bifurcation.linear_solvers import LinearSolverSettings
-    from bifurcation.resources import available_bytes, estimated_bytes
+    from bifurcation.resources import memory_on_this_node
 
     choice = settings.solver
     if choice == "auto":
-        have = available_bytes()
-        need = estimated_bytes(domain.estimated_unknowns(), domain.nonzeros_per_row, 1 if comm is None else comm.size)
+        need, have = memory_on_this_node(domain.estimated_unknowns(), domain.nonzeros_per_row, comm)
         choice = "iterative" if have is not None and need > have else "direct"
     return LinearSolverSettings("bordering" if choice == "iterative" else "direct")
 
