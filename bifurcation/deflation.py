@@ -14,8 +14,8 @@ algebra: with d the ordinary step, J d = -(F, G), the step of M (F, G) is
 
 so every solve is the engine's bordered solve at fixed parameter, and deflation works with
 whatever strategy that solve uses. A solution is accepted when the ordinary step d (the one
-that measures the distance to a root of F itself) is below the tolerance, and only if it is
-farther than `distinct` from every known solution.
+that measures the distance to a root of F itself) and the scaled residual are below their
+tolerances, and only if it is farther than `distinct` from every known solution.
 
 Deflated continuation steps through parameter values: at each one it first continues every
 known branch from its last state (deflating the solutions already found at that value, so that
@@ -46,7 +46,8 @@ class DeflationSettings:
 
     power, shift     p and the shift of the deflation operator M (defcon's defaults 2 and 1)
     max_iterations   deflated Newton iterations before a search from one guess gives up
-    tolerance        converged when the ordinary Newton step is below tolerance (1 + |x|)
+    tolerance        converged when the ordinary Newton step is below tolerance (1 + |x|) and the
+                     scaled residual (as for the corrector, `newton.correct`) below residual_tolerance
     max_step         the deflated step is scaled down to at most this (weighted norm; None: no cap)
     distinct         a solution within this distance (relative to 1 + |x|) of a known one is that one
     divergence       a search that moves farther than divergence (1 + |guess|) from its guess has
@@ -60,6 +61,7 @@ class DeflationSettings:
     shift: float = 1.0
     max_iterations: int = 100
     tolerance: float = 1e-10
+    residual_tolerance: float = 1e-10
     max_step: float | None = None
     distinct: float = 1e-6
     divergence: float = 1e3
@@ -67,7 +69,7 @@ class DeflationSettings:
     prefix: str = "bif_deflation_"
 
     def __post_init__(self):
-        for name in ("power", "tolerance", "distinct", "divergence"):
+        for name in ("power", "tolerance", "residual_tolerance", "distinct", "divergence"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"deflation setting {name} = {value!r} must be a positive number")
@@ -116,7 +118,8 @@ def deflated_newton(system: LinearSystem, guess: State, known: Sequence[State],
         if not math.isfinite(size):
             d.destroy()
             return DeflationResult(x, iteration, False, "non-finite Newton step")
-        if size <= settings.tolerance * (1.0 + system.norm(x)):
+        converged = size <= settings.tolerance * (1.0 + system.norm(x))
+        if converged and system.scaled_residual() <= settings.residual_tolerance:
             d.destroy()
             near = [r for r in known if _distance(system, x, r) <= settings.distinct * (1.0 + system.norm(x))]
             if near:
