@@ -11,9 +11,15 @@ scalar unknowns follow them. lambda > 0 is growth: the state is unstable. The ri
 singular (no mass on the scalar rows, none on Dirichlet rows); those directions are infinite
 eigenvalues, which the shift-and-invert transformation around a finite target sends to zero,
 where they are never selected. The eigenproblem is a SLEPc EPS (generalized non-Hermitian,
-Krylov-Schur, shift-and-invert with MUMPS on the assembled bordered matrix, `BorderedMatrix`)
-under the options prefix `bif_eps_`, created once and reused at every point; each solve starts
-from the previous point's eigenvectors.
+Krylov-Schur, shift-and-invert) under the options prefix `bif_eps_`, created once and reused at
+every point; each solve starts from the previous point's eigenvectors. Shift-and-invert solves
+with the bordered matrix A - target B through the solver seam (`StabilitySettings.linear_solver`,
+`bifurcation.linear_solvers`): the default `direct` factorises it whole (KLU or MUMPS, see
+`linear_solvers.shift_invert_factorization`); an iterative strategy (`bordering`, `krylov`) applies
+that strategy's bordered solver, with its fallback to a direct one, as SLEPc's preconditioner of a
+preonly KSP, so that no factorisation is made (the count is then the window's, never the inertia's,
+which needs a symmetric factorisation). The operators are assembled here at the analysed state:
+the corrector's last J is one Newton step away from the point it accepts.
 
 Where the eigenvalues cross zero does not depend on which positive mass is used, nor on the
 unknown in which the problem is written; the rates (lambda away from zero) do.
@@ -86,7 +92,9 @@ from slepc4py import SLEPc
 from bifurcation import _compat
 from bifurcation.bordered import BorderedMatrix
 from bifurcation.errors import ConvergenceError, InputError
-from bifurcation.newton import assemble_into, default_option, global_scalar
+from bifurcation.linear_solvers import (INERTIA_MUMPS, SHIFT_INVERT_MUMPS, LinearSolverSettings, bordered_solver,
+                                        mumps_defaults, shift_invert_factorization)
+from bifurcation.newton import assemble_into, global_scalar
 from bifurcation.problem import BifurcationProblem, diff_constant, scaled_form
 
 __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
@@ -112,7 +120,12 @@ class StabilitySettings:
     cluster         eigenvalues within cluster * (median computed |lambda|) of each other at a
                     crossing are one multiple eigenvalue (a mesh breaks an O(2) symmetry only
                     slightly, so the pair splits by far less than the spacing of the spectrum)
-    prefix          PETSc options prefix of the EPS (and of its ST/KSP/PC)
+    prefix          PETSc options prefix of the EPS (and of its ST/KSP/PC; an iterative inner
+                    solver's KSP has prefix + "inner_")
+    linear_solver   how shift-and-invert solves (`linear_solvers.LinearSolverSettings`): the
+                    default strategy "direct" factorises; "bordering" or "krylov" solve
+                    iteratively to the settings' rtol (keep it at least 100 times tighter than
+                    `tolerance`: an inexact inverse perturbs the eigenpairs by about its error)
     """
 
     nev: int = 6
@@ -123,6 +136,7 @@ class StabilitySettings:
     zero_tolerance: float = 0.0
     cluster: float = 1e-2
     prefix: str = "bif_eps_"
+    linear_solver: LinearSolverSettings = LinearSolverSettings()
 
     def __post_init__(self):
         if not (1 <= self.nev <= self.max_nev):
@@ -181,22 +195,6 @@ class Stability:
         self.modes = []
 
 
-KLU_LIMIT = 2000  # serial 1D field sizes up to this factorise shift-and-invert with KLU
-
-
-def _shift_invert_solver(problem, J) -> str:
-    """The direct solver of shift-and-invert. On small serial 1D problems KLU: a solve of SLEPc's
-    costs MUMPS a fixed overhead that dominates there (a 400-cell eigen-solve, nev = 12: 7.9 ms
-    with MUMPS, 2.1 ms with KLU; a whole 1D run with its switched branches 11.0 s against 6.0 s).
-    Beyond a few thousand dofs KLU's partial pivoting across the border's dense row fills the
-    factor on cluster states (4000 cells: 0.12 s against MUMPS's 0.09 s; 20000: 4.8 s against 0.43 s)."""
-    mesh = problem.u.function_space.mesh
-    serial_line = problem.comm.size == 1 and mesh.topology.dim == 1 and J.getSize()[0] <= KLU_LIMIT
-    if serial_line and PETSc.Sys.hasExternalPackage("suitesparse"):
-        return "klu"
-    return "mumps" if PETSc.Sys.hasExternalPackage("mumps") else "petsc"
-
-
 class StabilitySolver:
     """The EPS, matrices and vectors of one branch's eigen-analysis, made once and reused."""
 
@@ -213,6 +211,7 @@ class StabilitySolver:
         self.b = _assemble.create_vector(problem.F)
         self.cols = [self.b.duplicate() for _ in range(self.m)]
         self.rows = [self.b.duplicate() for _ in range(self.m)]
+        self.D = np.zeros((self.m, self.m))
         self.A = BorderedMatrix(self.J, self.m)
         self.B = BorderedMatrix(self.M, self.m)
         self.eps = SLEPc.EPS().create(problem.comm)
@@ -227,23 +226,27 @@ class StabilitySolver:
         ksp = st.getKSP()
         ksp.setType("preonly")
         pc = ksp.getPC()
-        pc.setType("lu")
-        solver = _shift_invert_solver(problem, self.J)
-        pc.setFactorSolverType(solver)
-        if solver == "mumps":  # set only where read: PETSc reports options set and never read
-            # MUMPS sizes its workspace from the analysis; the zero diagonal block of the border makes it
-            # pivot off the diagonal, which can outgrow that estimate (INFOG(1) = -9): start with more room.
-            # QAMD detects the quasi-dense border rows: on a 1D mesh of 1e5 cells the first
-            # factorisation (the ordering) took 3 s with it, 14 s with AMD and 25 s by default
-            default_option(f"{settings.prefix}st_mat_mumps_icntl_14", 100)
-            default_option(f"{settings.prefix}st_mat_mumps_icntl_7", 6)
-            # Without refinement the solves of shift-and-invert on wide clusters are inexact enough
-            # that the eigen-solves returned spurious eigenvalues of order one at isolated points: on
-            # the 1D switched branches of L = 200 (800 cells, MUMPS forced), 20 false changes of the
-            # unstable count on one half; with two steps of iterative refinement none, as with KLU
-            # (a pivot threshold of 0.5 removed them at L = 100 but not at L = 200; no scaling made
-            # it worse), and the branch took 28 s instead of 39 s (fewer confirmations)
-            default_option(f"{settings.prefix}st_mat_mumps_icntl_10", 2)
+        self.direct = settings.linear_solver.strategy == "direct"
+        self._mumps: dict = {}
+        self._inner = self._shifted = self._field = None
+        if self.direct:
+            pc.setType("lu")
+            solver = shift_invert_factorization(problem.comm, problem.u.function_space.mesh.topology.dim,
+                                                self.J.getSize()[0])
+            pc.setFactorSolverType(solver)
+            if solver == "mumps":  # given only where read: PETSc reports options set and never read
+                self._mumps = SHIFT_INVERT_MUMPS
+        else:
+            st.setMatMode(SLEPc.ST.MatMode.SHELL)  # A - target B is never formed: the seam applies its inverse
+            pc.setType(PETSc.PC.Type.PYTHON)
+            pc.setPythonContext(_SeamInverse(self))
+            self._shifted = self.J if settings.target == 0 else self.J.duplicate()
+            self.inner_counts = {"factor": 0, "solve": 0}
+            self.inner_seconds = {"factor": 0.0, "solve": 0.0}
+            self._inner = bordered_solver(settings.linear_solver, self._shifted, self.m, settings.prefix + "inner_",
+                                          problem.u.function_space.mesh.topology.dim, self.inner_counts,
+                                          self.inner_seconds)
+            self._field = self.b.duplicate()
         self.K = BorderedMatrix(self.J, self.m)
         self._inertia_ksp = None
         self.nev = settings.nev
@@ -264,12 +267,12 @@ class StabilitySolver:
         p = self.problem
         started = time.perf_counter()
         self._matrix(self.J, p.jacobian, 1.0)
-        self._matrix(self.M, self.mass_form, 0.0)  # no mass on Dirichlet rows
         for k in range(self.m):
             assemble_into(p, self.cols[k], p.F_s[k], True)
             assemble_into(p, self.rows[k], p.G_u[k], False)
-        D = np.array([[global_scalar(p, form) for form in row] for row in p.G_s]).reshape(self.m, self.m)
-        A = self.A.update(self.J, self.cols, self.rows, D)
+        self.D[:] = np.array([[global_scalar(p, form) for form in row] for row in p.G_s]).reshape(self.m, self.m)
+        self._matrix(self.M, self.mass_form, 0.0)  # no mass on Dirichlet rows
+        A = self.A.update(self.J, self.cols, self.rows, self.D)
         A.scale(-1.0)
         self.B.update(self.M)
         if self.inner is not None:
@@ -282,7 +285,9 @@ class StabilitySolver:
         with their resolution floor and the counts it allows (see the module's doc)."""
         self._assemble()
         started = time.perf_counter()
-        inertia = self._inertia_count() if self._symmetric() else None
+        if not self.direct:
+            self._factor_inner()
+        inertia = self._inertia_count() if self.direct and self._symmetric() else None
         self.eps.setOperators(self.A.mat, self.B.mat)
         if not self._configured:
             self.eps.setDimensions(self.nev)
@@ -293,7 +298,11 @@ class StabilitySolver:
             self.eps.setDimensions(self.nev, PETSc.DECIDE)
             if self._hint:
                 self.eps.setInitialSpace(self._hint)
-            self.eps.solve()
+            try:
+                with mumps_defaults(f"{self.settings.prefix}st_", self._mumps):
+                    self.eps.solve()
+            except PETSc.Error as error:
+                raise ConvergenceError(f"eigen-solve failed: shift-and-invert's solve failed (PETSc error {error.ierr})") from None
             self.counts["solves"] += 1
             converged = self.eps.getConverged()
             if converged < 1:
@@ -433,25 +442,38 @@ class StabilitySolver:
         K = self.K.update(J, self.rows, self.rows)
         if shift:
             J.destroy()  # the nest keeps its reference until the next update replaces it
-        if self._inertia_ksp is None:  # its options set here, where they are read (never, if not symmetric)
-            inertia = f"{self.settings.prefix}inertia_"
-            default_option(f"{inertia}mat_mumps_icntl_14", 100)
-            default_option(f"{inertia}mat_mumps_icntl_7", 6)
-            # MUMPS reports the inertia only with null-pivot detection (K is exactly singular at
-            # branch points) and, in parallel, without ScaLAPACK at the root front
-            default_option(f"{inertia}mat_mumps_icntl_24", 1)
-            default_option(f"{inertia}mat_mumps_icntl_13", 1)
+        inertia = f"{self.settings.prefix}inertia_"
+        if self._inertia_ksp is None:
             ksp = self._inertia_ksp = PETSc.KSP().create(self.problem.comm)
-            ksp.setOptionsPrefix(self.settings.prefix + "inertia_")
+            ksp.setOptionsPrefix(inertia)
             ksp.setType("preonly")
             pc = ksp.getPC()
             pc.setType("cholesky")
             pc.setFactorSolverType("mumps")
             ksp.setFromOptions()
         self._inertia_ksp.setOperators(K)
-        self._inertia_ksp.setUp()
+        with mumps_defaults(inertia, INERTIA_MUMPS):
+            self._inertia_ksp.setUp()
         negative = self._inertia_ksp.getPC().getFactorMatrix().getInertia()[0]
         return int(negative) - self.m
+
+    # -- an iterative inner solve (strategies other than direct) --------------------------------
+    def _factor_inner(self) -> None:
+        """The seam's solver set up for A - target B = -[[J + target M, B], [C^T, D]] at this state."""
+        if self._shifted is not self.J:
+            self.J.copy(self._shifted, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            self._shifted.axpy(self.settings.target, self.M, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        try:
+            self._inner.factor(self.cols, self.rows, self.D)
+        except np.linalg.LinAlgError as error:
+            raise ConvergenceError(f"eigen-solve: shift-and-invert's solver could not be set up ({error})") from None
+
+    def apply_inverse(self, b: PETSc.Vec, x: PETSc.Vec, transpose: bool) -> None:
+        """x = (A - target B)^{-1} b (its transpose if asked), by the seam's bordered solver."""
+        g = self.A.split(b, self._field)
+        u, y = self._inner.solve(self._field, g, transpose)
+        self.A.join(u, y, x).scale(-1.0)
+        u.destroy()
 
     def _vectors(self):
         if self._xr is None:
@@ -511,11 +533,28 @@ class StabilitySolver:
         if self._inertia_ksp is not None:
             self._inertia_ksp.destroy()
         self.K.destroy()
-        for obj in (self.J, self.M, self.inner, self.b, *self.cols, *self.rows, self._xr, self._xi, *self._hint):
+        if self._inner is not None:
+            self._inner.destroy()
+        if self._shifted is not None and self._shifted is not self.J:
+            self._shifted.destroy()
+        for obj in (self._field, self.J, self.M, self.inner, self.b, *self.cols, *self.rows, self._xr, self._xi, *self._hint):
             if obj is not None:
                 obj.destroy()
         self.A.destroy()
         self.B.destroy()
+
+
+class _SeamInverse:
+    """SLEPc's shift-and-invert preconditioner (a preonly KSP applies only it) by the seam's solver."""
+
+    def __init__(self, solver: StabilitySolver):
+        self.solver = solver
+
+    def apply(self, pc, b, x):
+        self.solver.apply_inverse(b, x, False)
+
+    def applyTranspose(self, pc, b, x):
+        self.solver.apply_inverse(b, x, True)
 
 
 def second_variation_forms(problem: BifurcationProblem):

@@ -51,7 +51,8 @@ from bifurcation.errors import InputError
 
 __all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
            "FallbackSolver",
-           "bordered_solver", "default_solver", "MUMPS_CONTROLS", "DENSE_LIMIT", "STRATEGIES"]
+           "bordered_solver", "default_solver", "mumps_defaults", "shift_invert_factorization",
+           "MUMPS_CONTROLS", "SHIFT_INVERT_MUMPS", "INERTIA_MUMPS", "DENSE_LIMIT", "STRATEGIES"]
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,19 @@ WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation 
 #   (1.45-1.52 s against 1.52-1.75 s per factorisation, within the noise) and leaves a smaller
 #   residual at f = 0.85 (4.3e-13 against 3.1e-12 relative with QAMD; 1e-14 for both at 0.6).
 MUMPS_CONTROLS = {"icntl": {7: 6, 14: 100}, "cntl": {1: 0.5}}
+# Shift-and-invert's factorisation of the eigen-analysis (`bifurcation.eigen`): ICNTL(14) and (7) as
+#   above; ICNTL(10) = 2, two steps of iterative refinement: without them the solves on wide
+#   clusters were inexact enough that the eigen-solves returned spurious eigenvalues of order one at
+#   isolated points (the 1D switched branches of L = 200, 800 cells, MUMPS forced: 20 false changes
+#   of the unstable count on one half; none with refinement, as with KLU; a pivot threshold of 0.5
+#   removed them at L = 100 but not at L = 200, and no scaling made it worse), and the branch took
+#   28 s instead of 39 s (fewer confirmations).
+SHIFT_INVERT_MUMPS = {"icntl": {7: 6, 14: 100, 10: 2}}
+# The symmetric factorisation that counts an eigen-analysis's inertia: MUMPS reports the inertia
+#   only with null-pivot detection, ICNTL(24) = 1 (K is exactly singular at branch points), and in
+#   parallel only without ScaLAPACK at the root front, ICNTL(13) = 1.
+INERTIA_MUMPS = {"icntl": {7: 6, 14: 100, 24: 1, 13: 1}}
+KLU_LIMIT = 2000  # serial 1D field sizes up to this factorise shift-and-invert with KLU
 
 
 @dataclass(frozen=True)
@@ -199,6 +213,18 @@ class FallbackSolver:
             self._direct.destroy()
 
 
+def shift_invert_factorization(comm, tdim: int, n: int) -> str:
+    """The factorisation of an eigen-analysis's shift-and-invert. On small serial 1D problems KLU: a
+    solve of SLEPc's costs MUMPS a fixed overhead that dominates there (a 400-cell eigen-solve,
+    nev = 12: 7.9 ms with MUMPS, 2.1 ms with KLU; a whole 1D run with its switched branches 11.0 s
+    against 6.0 s). Beyond a few thousand dofs KLU's partial pivoting across the border's dense row
+    fills the factor on cluster states (4000 cells: 0.12 s against MUMPS's 0.09 s; 20000: 4.8 s
+    against 0.43 s)."""
+    if comm.size == 1 and tdim == 1 and n <= KLU_LIMIT and PETSc.Sys.hasExternalPackage("suitesparse"):
+        return "klu"
+    return "mumps" if PETSc.Sys.hasExternalPackage("mumps") else "petsc"
+
+
 def default_solver(comm, tdim: int) -> dict:
     """The direct solver chosen by structure: {'pc_factor_mat_solver_type': ..., 'pc_factor_mat_ordering_type': ...}.
 
@@ -233,6 +259,15 @@ def _scoped_options(values: dict, override: bool = False):
                 options.delValue(name)
             else:
                 options.setValue(name, before)
+
+
+def mumps_defaults(prefix: str, controls: dict):
+    """A context in which MUMPS's `controls` ({"icntl": {number: value}, "cntl": {...}}) are options
+    under `prefix` (a factor's own prefix, e.g. "bif_eps_st_"), except where the user set them: for
+    a KSP that SLEPc sets up inside its own calls, where no factor matrix can be reached between
+    its creation and the analysis that reads them. Removed again on leaving."""
+    return _scoped_options({f"{prefix}mat_mumps_{kind}_{number}": value
+                            for kind, table in controls.items() for number, value in table.items()})
 
 
 def _reason(ksp: PETSc.KSP) -> str:

@@ -35,7 +35,7 @@ from bifurcation.linear_solvers import DENSE_LIMIT, LinearSolverSettings, border
 from bifurcation.problem import BifurcationProblem
 
 __all__ = ["State", "BorderedSystem", "Assembler", "AssembledSystem", "LinearSystem", "NewtonResult", "correct", "same_state",
-           "load_field", "default_option", "global_scalar", "assemble_into", "DENSE_LIMIT"]
+           "load_field", "global_scalar", "assemble_into", "DENSE_LIMIT"]
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
@@ -46,14 +46,6 @@ def load_field(problem: BifurcationProblem, u: PETSc.Vec, scalars) -> None:
     u.copy(problem.x)
     problem.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
     problem.set_scalars(scalars)
-
-
-def default_option(name: str, value) -> None:
-    """Set a PETSc option unless the user did (command line or PETSC_OPTIONS). It stays in the
-    global database; the bordered solvers (`linear_solvers`) do not use it."""
-    options = PETSc.Options()
-    if not options.hasName(name):
-        options.setValue(name, value)
 
 
 class State:

@@ -1,0 +1,98 @@
+"""Shift-and-invert through the solver seam (bifurcation.eigen, bifurcation.linear_solvers): the
+iterative strategies against the direct factorisation on the same states (eigenvalues, unstable
+counts), and MUMPS's controls reaching their factorisations while nothing is left in the options
+database."""
+import functools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from petsc4py import PETSc
+
+from bifurcation.eigen import StabilitySolver
+from bifurcation.linear_solvers import LinearSolverSettings
+from forms import phase_separated as ps
+from forms.parameters import preset
+from forms.reflection import two_front_state
+from forms.spatial import Domain, spatial_model
+
+GAMMA = 0.9
+ITERATIVE = ["bordering", "krylov"]
+
+
+@functools.lru_cache(maxsize=None)
+def _state(kind):
+    """(model, state or None): the granular problem loaded at a state of each kind."""
+    params = preset("fig3")
+    if kind == "gas":  # homogeneous, past the bulk spinodal: several unstable modes, J indefinite
+        return spatial_model(params, Domain(dim=1, length=50.0, cells=200), 0.85, GAMMA), None
+    if kind == "gas-2d":
+        return spatial_model(params, Domain(dim=2, shape="rectangle", length=20.0, width=10.0, cells=40), 0.85, GAMMA), None
+    if kind == "cluster":  # stable one-front state, eps down to ~1e-17 in its core
+        model, _, state = ps.cluster_state(params, 50.0, 0.8, GAMMA)
+        return model, state
+    model, state = two_front_state(params, 50.0, 0.8, GAMMA)  # one small unstable eigenvalue
+    return model, state
+
+
+def _spectrum(kind, strategy):
+    model, _ = _state(kind)  # loaded at its state, which an eigen-analysis leaves as it is
+    settings = replace(ps.STABILITY, linear_solver=LinearSolverSettings(strategy))
+    solver = StabilitySolver(model.problem, settings)
+    try:
+        stability = solver.compute()
+        return stability, dict(getattr(solver, "inner_counts", {}))
+    finally:
+        solver.destroy()
+
+
+@pytest.mark.parametrize("kind", ["gas", "gas-2d", "cluster", "two-front"])
+@pytest.mark.parametrize("strategy", ITERATIVE)
+def test_an_iterative_inner_solve_gives_the_direct_spectrum_and_count(kind, strategy):
+    direct, _ = _spectrum(kind, "direct")
+    iterative, counts = _spectrum(kind, strategy)
+    assert counts["solve"] > 0  # the seam's solver did the inverse
+    assert iterative.count == "window"  # no factorisation, so no inertia
+    assert iterative.n_unstable == direct.n_unstable
+    assert iterative.n_marginal == direct.n_marginal == 0
+    scale = direct.window
+    assert np.allclose(np.sort_complex(iterative.eigenvalues), np.sort_complex(direct.eigenvalues),
+                       rtol=0, atol=1e-8 * scale)
+    # the small eigenvalue of two fronts (their mass exchange) is resolved by both, with its sign
+    if kind == "two-front":
+        assert direct.n_unstable == 1
+        assert abs(iterative.eigenvalues[0] - direct.eigenvalues[0]) < 1e-6 * abs(direct.eigenvalues[0])
+
+
+def test_iterative_solves_on_a_stable_cluster_need_no_fallback():
+    _, counts = _spectrum("cluster", "bordering")
+    assert counts.get("fallbacks", 0) == 0
+
+
+@pytest.mark.mpi
+def test_mumps_controls_reach_the_factors_and_leave_no_option_behind():
+    model, _ = _state("gas-2d")  # 2D: MUMPS, and a symmetric homogeneous state: the inertia's factor too
+    options = PETSc.Options()
+    before = dict(options.getAll())
+    prefix = "bif_test_seam_eps_"
+    solver = StabilitySolver(model.problem, replace(ps.STABILITY, prefix=prefix))
+    try:
+        stability = solver.compute()
+        assert stability.count == "inertia"
+        shift_invert = solver.eps.getST().getKSP().getPC().getFactorMatrix()
+        assert shift_invert.getMumpsIcntl(10) == 2 and shift_invert.getMumpsIcntl(14) == 100
+        inertia = solver._inertia_ksp.getPC().getFactorMatrix()
+        assert inertia.getMumpsIcntl(24) == 1 and inertia.getMumpsIcntl(13) == 1
+        assert dict(options.getAll()) == before
+    finally:
+        solver.destroy()
+    # an option the user gives under the prefix wins over the default, and stays the user's
+    options.setValue(f"{prefix}st_mat_mumps_icntl_10", 0)
+    solver = StabilitySolver(model.problem, replace(ps.STABILITY, prefix=prefix))
+    try:
+        solver.compute()
+        assert solver.eps.getST().getKSP().getPC().getFactorMatrix().getMumpsIcntl(10) == 0
+        assert options.getInt(f"{prefix}st_mat_mumps_icntl_10") == 0
+    finally:
+        solver.destroy()
+        options.delValue(f"{prefix}st_mat_mumps_icntl_10")
