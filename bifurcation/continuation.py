@@ -98,7 +98,9 @@ class ContinuationSettings:
 class Point:
     """An accepted point: all parameters, scalars and functionals there, and how it was found
     (newton_reason: "converged" or "stalled: ...", see `newton.correct`; newton_residual: the
-    scaled residual at the corrector's last iterate)."""
+    scaled residual at the corrector's last iterate; krylov_iterations: the Krylov iterations an
+    iterative linear solver spent since the previous point, its rejected steps, tangent and
+    event location included, 0 with the direct one)."""
 
     index: int
     parameters: dict
@@ -112,6 +114,7 @@ class Point:
     stability: dict | None = None
     newton_reason: str = "converged"
     newton_residual: float = float("nan")
+    krylov_iterations: int = 0
 
 
 @dataclass
@@ -127,6 +130,7 @@ class Branch:
     seconds: dict = field(default_factory=dict)
     # sign changes whose location failed: {kind, after_point, between: [p_a, p_b], reason}
     unlocated: list[dict] = field(default_factory=list)
+    krylov_seen: int = field(default=0, repr=False)  # the linear solver's Krylov iterations at the last point
 
     def values(self, name: str) -> np.ndarray:
         """A parameter, scalar or functional along the branch."""
@@ -412,12 +416,18 @@ def _branch_point(system, branch, writer, solver, x, t, y, before, after, settin
     writer.write({"type": "branch_point", **point.as_record()})
 
 
+def _krylov_iterations(system) -> int:
+    return getattr(system, "counts", {}).get("krylov_iterations", 0)
+
+
 def _accept(system, branch, writer, x, t, result: NewtonResult, step, seconds, spectrum=None, on_point=None):
     record = point_record(system, x)
     iterations = result.iterations
+    total = _krylov_iterations(system)
     point = Point(len(branch.points), record["parameters"], record["scalars"], record["functionals"], iterations, step,
                   t.p, seconds, record["observables"], None if spectrum is None else spectrum.as_record(),
-                  result.reason, result.residual)
+                  result.reason, result.residual, total - branch.krylov_seen)
+    branch.krylov_seen = total
     if result.stalled:
         log.info("point %d accepted at a stall: %s (scaled residual %.2g)", point.index, result.reason, result.residual)
     branch.points.append(point)

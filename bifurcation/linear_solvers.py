@@ -270,6 +270,12 @@ def mumps_defaults(prefix: str, controls: dict):
                             for kind, table in controls.items() for number, value in table.items()})
 
 
+def _count_iterations(counts: dict, ksp: PETSc.KSP) -> None:
+    """counts["krylov_iterations"]: every Krylov iteration of an iterative strategy, so that a
+    branch can report them per point (continuation's Point.krylov_iterations)."""
+    counts["krylov_iterations"] = counts.get("krylov_iterations", 0) + ksp.getIterationNumber()
+
+
 def _reason(ksp: PETSc.KSP) -> str:
     return f"KSP reason {ksp.getConvergedReason()} after {ksp.getIterationNumber()} iterations"
 
@@ -581,6 +587,7 @@ class BorderingSolver(_Refined):
         out = rhs.duplicate()
         ksp = self._transposed_ksp() if transpose else self.ksp
         ksp.solve(rhs, out)
+        _count_iterations(self.counts, ksp)
         if ksp.getConvergedReason() < 0:
             out.destroy()
             raise np.linalg.LinAlgError(f"bordering: the solve with J + B W C^T failed ({_reason(ksp)})")
@@ -728,6 +735,7 @@ class KrylovSolver(_Refined):
         rhs, out = self.matrix.vector(), self.matrix.vector()
         self.matrix.join(f, g, rhs)
         ksp.solve(rhs, out)
+        _count_iterations(self.counts, ksp)
         reason = ksp.getConvergedReason()
         if reason < 0:
             rhs.destroy()

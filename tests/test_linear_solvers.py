@@ -166,6 +166,13 @@ def test_every_strategy_finds_the_same_bratu_fold():
         settings = ContinuationSettings(step=0.2, linear_solver=LinearSolverSettings(strategy))
         branch = continuation(bratu_problem(100, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()])
         folds[strategy] = branch.events_of("fold")[0].value
+        # every Krylov iteration is reported at the point it led to: none with the direct strategy
+        per_point = [point.krylov_iterations for point in branch.points]
+        if strategy == "direct":
+            assert not any(per_point) and "krylov_iterations" not in branch.counts
+        else:
+            assert all(n > 0 for n in per_point[1:])
+            assert 0 < sum(per_point) <= branch.counts["krylov_iterations"]
     assert abs(folds["direct"] - LAMBDA_C) < 2e-3  # P1 on 100 cells: h^2 error ~ 7e-4
     for strategy in ("bordering", "krylov"):
         assert abs(folds[strategy] - folds["direct"]) < 1e-9 * LAMBDA_C

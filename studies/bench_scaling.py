@@ -1,0 +1,166 @@
+"""Benchmark: cost against size in 2D, direct against iterative, with fitted exponents.
+
+The granular system (fig3, Gamma = 0.9) on P1 rectangles (width 0.6 length, 4 cells per
+particle diameter along the length) at the homogeneous gas state f = 0.6, for a range of field
+sizes N. At each size and for each strategy of the solver seam (`direct`: MUMPS on the whole
+bordered matrix; `bordering`: GMRES + hypre BoomerAMG on J inside block elimination):
+
+* a Newton iteration of the continuation's corrector: assembly of F and G, of J and its borders,
+  and one bordered solve (factorisation included), as `newton.correct` does it;
+* an eigen-solve of the stability analysis (nev = 6, warm-started as along a branch), its
+  shift-and-invert through the same seam;
+* the floor of a Newton iteration: one J assembly plus one GMRES + BoomerAMG solve of J to the
+  same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor.
+
+Every time is the median of `--repeats` runs after one warm-up, with its spread (min-max); the
+exponent a of t ~ N^a is a least-squares fit over the sizes. Run under `mpirun -n 2` for the
+two-rank figures (times are the slowest rank's).
+
+    python -m studies.bench_scaling                       # N ~ 1e4 .. 3e5
+    python -m studies.bench_scaling --unknowns 1e4 1e5 1e6
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from bifurcation import io
+from bifurcation.eigen import StabilitySettings, StabilitySolver
+from bifurcation.linear_solvers import LinearSolverSettings
+from bifurcation.newton import LinearSystem
+from forms.parameters import preset
+from forms.spatial import Domain, spatial_model
+
+FILLING, GAMMA = 0.6, 0.9
+CELLS_PER_DIAMETER = 4
+STRATEGIES = ("direct", "bordering")
+
+
+def rectangle(unknowns: float) -> Domain:
+    """The P1 rectangle of about `unknowns` field dofs (crossed cells: 2 nx ny dofs, ny = 0.6 nx)."""
+    cells = max(8, round(math.sqrt(unknowns / 1.2)))
+    return Domain(dim=2, shape="rectangle", length=cells / CELLS_PER_DIAMETER, cells=cells, degree=1)
+
+
+def _timed(call, repeats: int) -> dict:
+    """{median, min, max} seconds of `repeats` calls after one warm-up (slowest rank)."""
+    call()
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        call()
+        times.append(MPI.COMM_WORLD.allreduce(time.perf_counter() - started, op=MPI.MAX))
+    return {"median": float(np.median(times)), "min": float(min(times)), "max": float(max(times))}
+
+
+def _newton_iteration(system: LinearSystem):
+    row = system.zero_state()
+    row.p = 1.0
+    rhs = system.b.duplicate()
+
+    def iteration():
+        system.residual()
+        system.jacobian()
+        system.b.copy(rhs).scale(-1.0)
+        system.solve(row, rhs, -system.G, 0.0).destroy()
+
+    return iteration
+
+
+def _floor(system: LinearSystem):
+    """One J assembly and one GMRES + BoomerAMG solve with J (the continuation's J, bcs included)."""
+    ksp = PETSc.KSP().create(system.problem.comm)
+    ksp.setOptionsPrefix("bench_floor_")
+    ksp.setType("gmres")
+    ksp.getPC().setType("hypre")
+    ksp.setTolerances(rtol=1e-10, max_it=1000)
+    ksp.setOperators(system.A)
+    rhs, x = system.b.duplicate(), system.b.duplicate()
+    rhs.setRandom()
+    iterations = []
+
+    def floor():
+        system.assembly.jacobian()
+        ksp.setOperators(system.A)
+        ksp.solve(rhs, x)
+        iterations.append(ksp.getIterationNumber())
+        if ksp.getConvergedReason() < 0:
+            raise RuntimeError(f"the floor's GMRES failed (reason {ksp.getConvergedReason()})")
+
+    return floor, iterations, ksp
+
+
+def measure(unknowns: float, repeats: int) -> dict:
+    domain = rectangle(unknowns)
+    model = spatial_model(preset("fig3"), domain, FILLING, GAMMA)
+    entry = {"unknowns": model.problem.size(), "length": domain.length, "cells": domain.cells}
+    for strategy in STRATEGIES:
+        settings = LinearSolverSettings(strategy)
+        system = LinearSystem(model.problem, "f", prefix=f"bench_{strategy}_", solver_settings=settings)
+        entry[f"newton_{strategy}"] = _timed(_newton_iteration(system), repeats)
+        entry[f"fallbacks_{strategy}"] = system.counts.get("fallbacks", 0)
+        if strategy == "bordering":
+            floor, iterations, ksp = _floor(system)
+            entry["floor"] = _timed(floor, repeats)
+            entry["floor_iterations"] = int(np.median(iterations))
+            ksp.destroy()
+        system.destroy()
+        stability = StabilitySolver(model.problem, replace(StabilitySettings(nev=6, prefix=f"bench_eps_{strategy}_"),
+                                                           linear_solver=settings))
+        counts = []
+        entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
+        entry[f"n_unstable_{strategy}"] = counts[-1]
+        stability.destroy()
+    entry["newton_over_floor"] = entry["newton_bordering"]["median"] / entry["floor"]["median"]
+    return entry
+
+
+def exponent(sizes, times) -> float:
+    """a of t ~ N^a by least squares in log-log."""
+    return float(np.polyfit(np.log(sizes), np.log(times), 1)[0]) if len(sizes) > 1 else float("nan")
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--unknowns", type=float, nargs="+", default=[1e4, 3e4, 1e5, 3e5],
+                        help="field sizes to measure (default 1e4 3e4 1e5 3e5)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per figure after a warm-up (default 3)")
+    parser.add_argument("--out", type=Path, default=Path("results"), help="folder of bench_scaling.json")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats {args.repeats} must be >= 1")
+    root = io.is_root()
+    entries = []
+    for unknowns in sorted(args.unknowns):
+        entry = measure(unknowns, args.repeats)
+        entries.append(entry)
+        if root:
+            line = ", ".join(f"{key} {entry[key]['median']:.3g} s [{entry[key]['min']:.3g}-{entry[key]['max']:.3g}]"
+                             for key in entry if isinstance(entry[key], dict))
+            print(f"N = {entry['unknowns']} (L = {entry['length']:g}, {MPI.COMM_WORLD.size} rank(s)): {line}; "
+                  f"iteration/floor {entry['newton_over_floor']:.2f}, floor GMRES {entry['floor_iterations']} "
+                  f"iterations, fallbacks {entry['fallbacks_bordering']}, unstable {entry['n_unstable_direct']}/"
+                  f"{entry['n_unstable_bordering']}", flush=True)
+    sizes = [e["unknowns"] for e in entries]
+    fits = {key: exponent(sizes, [e[key]["median"] for e in entries])
+            for key in entries[0] if isinstance(entries[0][key], dict)}
+    result = {"ranks": MPI.COMM_WORLD.size, "filling": FILLING, "gamma": GAMMA, "sizes": entries, "exponents": fits}
+    if root:
+        print("fitted exponents a of t ~ N^a: " + ", ".join(f"{key} {value:.2f}" for key, value in fits.items()))
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / f"bench_scaling_{MPI.COMM_WORLD.size}.json"
+        path.write_text(json.dumps(result, indent=1))
+        print(f"written: {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
