@@ -1,3 +1,4 @@
+import fcntl
 import inspect
 import os
 import sys
@@ -25,6 +26,20 @@ def run_env():
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "xdist_group(name): run on one pytest-xdist worker (--dist loadgroup)")
+    config.addinivalue_line("markers", "mpirun: starts mpirun; under pytest-xdist one such test runs at a time")
+
+
+@pytest.fixture(autouse=True)
+def _one_mpirun_at_a_time(request, tmp_path_factory):
+    """Under pytest-xdist, a test marked `mpirun` holds a lock that the workers share. Open MPI polls
+    while a rank waits, so two oversubscribed mpiruns at once on two cores spend their time spinning
+    in each other's way (seen: a 3-rank run of 20 s of CPU took 5 min of wall time beside another)."""
+    if request.node.get_closest_marker("mpirun") is None or not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    with open(tmp_path_factory.getbasetemp().parent / "mpirun.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 # The files whose tests take longest (in this order, --durations of the whole suite): handed out
@@ -56,6 +71,11 @@ def pytest_collection_modifyitems(config, items):
     folder = Path(__file__).resolve().parent
     rank = lambda item: next((i for i, name in enumerate(LONGEST) if item.nodeid.startswith(f"tests/{name}")), len(LONGEST))
     items.sort(key=rank)  # stable: the order within a file is kept
+    # tests that start mpirun wait for each other (`_one_mpirun_at_a_time`): dealt out between the
+    # others, so that a worker waiting for the lock is rare and short
+    mpirun = [item for item in items if item.get_closest_marker("mpirun")]
+    others = [item for item in items if not item.get_closest_marker("mpirun")]
+    items[:] = [item for pair in zip(mpirun, others) for item in pair] + others[len(mpirun):] + mpirun[len(others):]
     for item in items:
         group = _shared(item, folder)
         if group is not None:

@@ -103,6 +103,7 @@ def test_resume_refuses_another_run(tmp_path, change, words):
     assert done.returncode == 2 and words in done.stderr and len(done.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.mpirun
 def test_parallel_checkpoint_resumes_on_its_ranks_and_refuses_others(tmp_path):
     args = ["branches", "--length", "40", "--cells", "80", "--f-start", "0.8", "--f-stop", "0.84", "--quiet"]
     mpirun = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2"]

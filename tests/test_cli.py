@@ -73,6 +73,7 @@ def test_unknown_subcommand_and_no_subcommand():
         assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.mpirun
 @pytest.mark.skipif(shutil.which("mpirun") is None, reason="needs mpirun")
 def test_under_mpirun_only_rank_0_prints():
     serial = json.loads(granular_bif("homogeneous", "--f", "0.6", "--json").stdout)

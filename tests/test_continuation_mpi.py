@@ -19,6 +19,7 @@ def _fold(ranks: int, dim: int, cells: int) -> dict:
     return json.loads(done.stdout)
 
 
+@pytest.mark.mpirun
 @pytest.mark.parametrize("dim, cells", [(1, 300), (2, 12)])
 def test_fold_is_the_same_on_1_2_3_ranks(dim, cells):
     runs = [_fold(ranks, dim, cells) for ranks in (1, 2, 3)]

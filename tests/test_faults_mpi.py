@@ -3,6 +3,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from conftest import ROOT, run_env
 
 # Rank 1's residual turns NaN from its 40th evaluation on (mid-branch); the other rank's stays finite.
@@ -29,6 +31,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.mpirun
 def test_nan_on_one_rank_stops_both_with_status_3(tmp_path):
     command = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", SCRIPT, str(tmp_path)]
     done = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=120)

@@ -13,22 +13,18 @@ MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 
 
 def _all_branches(ranks: list[int], *args: str) -> list[dict]:
-    """The JSON of `branches` run with the same arguments on each number of ranks, the runs side by
-    side (independent processes: a free core takes the next)."""
-    commands = [[*MPIRUN, "-n", str(n), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
-                for n in ranks]
-    runs = [subprocess.Popen(command, cwd=ROOT, env=run_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            for command in commands]
-    try:
-        outputs = [run.communicate(timeout=600) for run in runs]
-    finally:
-        for run in runs:
-            run.kill()
-    for run, (_, stderr) in zip(runs, outputs):
-        assert run.returncode == 0, stderr[-2000:]
-    return [json.loads(stdout) for stdout, _ in outputs]
+    """The JSON of `branches` run with the same arguments on each number of ranks, one run after
+    another (side by side, 1 + 2 + 3 ranks oversubscribed two cores threefold)."""
+    outputs = []
+    for n in ranks:
+        command = [*MPIRUN, "-n", str(n), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
+        run = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr[-2000:]
+        outputs.append(json.loads(run.stdout))
+    return outputs
 
 
+@pytest.mark.mpirun
 @pytest.mark.parametrize("args", [("--dim", "1", "--length", "50", "--cells", "200", "--f-start", "0.8", "--f-stop", "0.84",
                                    "--switch-stop", "0.88"),
                                   ("--dim", "2", "--length", "16", "--cells", "16", "--f-start", "0.82", "--f-stop", "0.86",
@@ -94,6 +90,7 @@ HALF_DISK = ("--dim", "2", "--domain", "half-disk", "--length", "16", "--f-start
 # the wall cluster (m = 1, a pitchfork whose halves are mirror images) and the axisymmetric m = 0
 # branch point (a centre cluster and a ring at the wall). Before the kernel directions' sign was
 # fixed, the first case followed the halves under opposite signs on 1 and 2 ranks.
+@pytest.mark.mpirun
 @pytest.mark.parametrize("args, switched", [(("--f-stop", "0.85"), [(0, 1), (0, -1)]),
                                             (("--f-stop", "0.915", "--switch-at", "2"), [(2, 1), (2, -1)])])
 def test_half_disk_switched_branches_are_the_same_on_1_and_2_ranks(args, switched):
