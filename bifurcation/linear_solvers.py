@@ -40,7 +40,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -58,6 +58,7 @@ log = logging.getLogger(__name__)
 
 DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense bordered system
 STRATEGIES = ("direct", "bordering", "krylov")
+PRECONDITIONERS = ("hypre", "gamg")
 WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation counts as failed
 
 # MUMPS's settings for bordered matrices (ICNTL/CNTL number: value), the one place they are set.
@@ -105,10 +106,13 @@ class LinearSolverSettings:
                      1e-10; the refinement makes up the rest); -<prefix>ksp_rtol overrides it
     max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
     max_refinements  bordering, krylov: refinement steps per solve beyond the first (default 10)
+    preconditioner   bordering, krylov: J's preconditioner, "hypre" (BoomerAMG, default) or "gamg"
+                     (-<prefix>pc_type overrides it)
     fallback         bordering, krylov: where a solve fails (GMRES breaking down on an indefinite J
                      deep in the unstable range, seen on the granular gas past its spinodal), solve
-                     that system by the direct strategy instead, logged and counted
-                     (counts["fallbacks"]), if its factorisation fits in memory; default True
+                     that system again by the direct strategy if its factorisation fits in memory,
+                     else by the same strategy with GAMG in place of BoomerAMG; logged and counted
+                     (counts["fallbacks"], of which counts["fallbacks_gamg"] by GAMG); default True
     """
 
     strategy: str = "direct"
@@ -117,6 +121,7 @@ class LinearSolverSettings:
     max_iterations: int = 1000
     max_refinements: int = 10
     shift: float = 1e-4
+    preconditioner: str = "hypre"
     fallback: bool = True
 
     def __post_init__(self):
@@ -126,6 +131,9 @@ class LinearSolverSettings:
             value = getattr(self, name)
             if not (np.isfinite(value) and 0 < value < 1):
                 raise InputError(f"linear solver setting {name} = {value!r} must lie in (0, 1)")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise InputError(f"linear solver preconditioner {self.preconditioner!r} must be one of "
+                             f"{', '.join(PRECONDITIONERS)}")
         if int(self.max_iterations) < 1 or int(self.max_refinements) < 0:
             raise InputError(f"linear solver max_iterations = {self.max_iterations!r} must be >= 1 and "
                              f"max_refinements = {self.max_refinements!r} >= 0")
@@ -161,56 +169,79 @@ def bordered_solver(settings: LinearSolverSettings, J: PETSc.Mat, k: int, prefix
     solver = kind(J, k, prefix, tdim, counts, seconds, settings)
     if kind is DirectSolver or not settings.fallback:
         return solver
-    return FallbackSolver(solver, lambda: DirectSolver(J, k, prefix + "fallback_", tdim, counts, seconds,
-                                                       LinearSolverSettings()), J)
+    direct = lambda: DirectSolver(J, k, prefix + "fallback_", tdim, counts, seconds, LinearSolverSettings())
+    second = None if settings.preconditioner == "gamg" else \
+        lambda: kind(J, k, prefix + "gamg_", tdim, counts, seconds, replace(settings, preconditioner="gamg"))
+    return FallbackSolver(solver, direct, second, J)
 
 
 class FallbackSolver:
-    """An iterative bordered solver whose failed solves are done again by a direct factorisation of
-    the same system (made at the first failure after each `factor`), where that fits in memory:
-    never a silent wrong answer, and the run goes on. Each fallback is logged and counted."""
+    """An iterative bordered solver whose failed solves are done again by another solver of the same
+    system: a direct factorisation where it fits in memory, else the same strategy preconditioned by
+    GAMG instead of BoomerAMG (made at the first failure after each `factor`). The two AMG families
+    fail at different places: on the granular gas deep in its spinodal (2D P1, f = 0.9, 12161
+    dofs) GMRES with BoomerAMG broke down after 200 iterations where GAMG's converged in 195, and
+    BoomerAMG's count grew with the unstable band (128, 458, 1232 on three meshes) where GAMG's
+    stayed at 110-260 (`bench_scaling`'s meshes, measured). Never a silent wrong answer: the run
+    goes on, each fallback logged and counted, or the error names both failures."""
 
-    def __init__(self, primary, make_direct, J: PETSc.Mat):
-        self.primary, self._make_direct, self.J = primary, make_direct, J
+    def __init__(self, primary, make_direct, make_second, J: PETSc.Mat):
+        self.primary, self.J = primary, J
+        self._make = {"direct": make_direct, "gamg": make_second}
         self.ksp, self.counts, self.seconds = primary.ksp, primary.counts, primary.seconds
-        self._direct = None
+        self._made: dict = {}  # name: solver
+        self._current: set = set()  # the names factorised since the last factor
         self._system = None  # (cols, rows, D) of the last factor
-        self._direct_current = False
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
         self.primary.factor(cols, rows, D)
         self._system = (list(cols), list(rows), np.array(D, dtype=float))
-        self._direct_current = False
+        self._current = set()
 
     def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
         try:
             return self.primary.solve(f, g, transpose)
         except np.linalg.LinAlgError as error:
-            self._check_memory(error)
-            first = self.counts.get("fallbacks", 0) == 0
-            self.counts["fallbacks"] = self.counts.get("fallbacks", 0) + 1
-            (log.warning if first else log.info)("iterative bordered solve failed (%s): solved by direct factorisation "
-                                                 "instead (fallback %d)", error, self.counts["fallbacks"])
-        if self._direct is None:
-            self._direct = self._make_direct()
-        if not self._direct_current:
-            self._direct.factor(*self._system)
-            self._direct_current = True
-        return self._direct.solve(f, g, transpose)
+            failure = error
+        short = self._direct_does_not_fit()
+        name = "direct" if short is None else "gamg"
+        if self._make[name] is None:
+            raise np.linalg.LinAlgError(f"{failure}; {short}") from None
+        first = self.counts.get("fallbacks", 0) == 0
+        self.counts["fallbacks"] = self.counts.get("fallbacks", 0) + 1
+        if name == "gamg":
+            self.counts["fallbacks_gamg"] = self.counts.get("fallbacks_gamg", 0) + 1
+        how = "direct factorisation" if name == "direct" else f"GAMG instead ({short})"
+        (log.warning if first else log.info)("iterative bordered solve failed (%s): solved by %s (fallback %d)",
+                                             failure, how, self.counts["fallbacks"])
+        if name not in self._made:
+            self._made[name] = self._make[name]()
+        solver = self._made[name]
+        try:
+            if name not in self._current:
+                solver.factor(*self._system)
+                self._current.add(name)
+            return solver.solve(f, g, transpose)
+        except np.linalg.LinAlgError as second:
+            if name == "direct":
+                raise
+            raise np.linalg.LinAlgError(f"{failure}; with GAMG: {second}; {short}") from None
 
-    def _check_memory(self, error) -> None:
+    def _direct_does_not_fit(self) -> str | None:
+        """Why no direct factorisation can be made here (its memory), or None if it fits."""
         from bifurcation.resources import memory_on_this_node
 
         n = self.J.getSize()[0]
         need, have = memory_on_this_node(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().tompi4py())
         if have is not None and need > have:
-            raise np.linalg.LinAlgError(f"{error}; a direct factorisation to fall back on would need an estimated "
-                                        f"{need / 1e9:.3g} GB, more than the {have / 1e9:.3g} GB available") from None
+            return (f"a direct factorisation to fall back on would need an estimated {need / 1e9:.3g} GB, "
+                    f"more than the {have / 1e9:.3g} GB available")
+        return None
 
     def destroy(self) -> None:
         self.primary.destroy()
-        if self._direct is not None:
-            self._direct.destroy()
+        for solver in self._made.values():
+            solver.destroy()
 
 
 def shift_invert_factorization(comm, tdim: int, n: int) -> str:
@@ -268,6 +299,11 @@ def mumps_defaults(prefix: str, controls: dict):
     its creation and the analysis that reads them. Removed again on leaving."""
     return _scoped_options({f"{prefix}mat_mumps_{kind}_{number}": value
                             for kind, table in controls.items() for number, value in table.items()})
+
+
+def _amg(settings: LinearSolverSettings) -> str:
+    """J's preconditioner: the settings' choice, GAMG where PETSc has no hypre."""
+    return "hypre" if settings.preconditioner == "hypre" and PETSc.Sys.hasExternalPackage("hypre") else "gamg"
 
 
 def _count_iterations(counts: dict, ksp: PETSc.KSP) -> None:
@@ -539,7 +575,7 @@ class BorderingSolver(_Refined):
         # right preconditioning, so that the test is on the true residual: a preconditioner built
         # from the singular J leaves a left-preconditioned residual small where the true one is not
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
-        ksp.getPC().setType("hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg")
+        ksp.getPC().setType(_amg(self.settings))
         self._configure_ksp(ksp, self.settings)
         ksp.setFromOptions()
         return ksp
@@ -689,7 +725,7 @@ class KrylovSolver(_Refined):
         ksp.setUp()
         block, schur = pc.getFieldSplitSubKSP()
         block.setType("preonly")
-        block.getPC().setType("hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg")
+        block.getPC().setType(_amg(self.settings))
         schur.setType("gmres")
         schur.getPC().setType("none")
         schur.setTolerances(rtol=1e-14, atol=0.0, max_it=10 * self.k)

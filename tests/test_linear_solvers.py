@@ -4,6 +4,8 @@ Neumann Bratu with a mean constraint at lambda = 0 (studies/neumann_bratu.py): J
 stiffness, exactly singular, the bordered matrix M regular. Every reference is
 `numpy.linalg.solve` of M built from J's entries and the border vectors, gathered on every rank.
 """
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -137,6 +139,55 @@ def test_a_failed_iterative_solve_falls_back_to_the_direct_one_and_counts_it(str
     system.destroy()
 
 
+def _no_room_for_a_direct_factorisation(monkeypatch):
+    import bifurcation.resources
+
+    monkeypatch.setattr(bifurcation.resources, "memory_on_this_node", lambda n, nnz, comm: (2e12, 1e12))
+
+
+def test_where_no_direct_factorisation_fits_a_failed_solve_is_done_again_with_gamg(monkeypatch):
+    # the granular gas deep inside its spinodal (2D P1, f = 0.9): GMRES with BoomerAMG breaks down,
+    # with GAMG it converges. The answer against a direct solve of the same bordered system
+    from forms.parameters import preset
+    from forms.spatial import Domain, spatial_model
+
+    model = spatial_model(preset("fig3"), Domain(2, "rectangle", 30.0, None, 100, 1), 0.9, 0.9, comm=MPI.COMM_SELF)
+    settings = LinearSolverSettings("bordering")
+    reference = LinearSystem(model.problem, "f", prefix="bif_test_gamg_direct_")
+    system = LinearSystem(model.problem, "f", prefix="bif_test_gamg_", solver_settings=settings)
+    for each in (reference, system):
+        each.residual()
+        each.jacobian()
+    s = Bordered(system)
+    unaided = LinearSystem(model.problem, "f", prefix="bif_test_gamg_alone_",
+                           solver_settings=replace(settings, fallback=False))
+    unaided.residual()
+    unaided.jacobian()
+    with pytest.raises(np.linalg.LinAlgError, match="KSP reason"):
+        unaided.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    _no_room_for_a_direct_factorisation(monkeypatch)
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    exact = reference.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    assert system.counts["fallbacks"] == system.counts["fallbacks_gamg"] == 1
+    difference = out.copy().axpy(-1.0, exact)
+    assert system.norm(difference) < 1e-9 * system.norm(exact)
+    for each in (reference, system, unaided):
+        each.destroy()
+
+
+def test_where_neither_fallback_can_help_the_error_names_both(monkeypatch):
+    problem = neumann_bratu_problem(300, comm=MPI.COMM_SELF)
+    system = LinearSystem(problem, "lambda", prefix="bif_test_both_fail_",
+                          solver_settings=LinearSolverSettings("bordering", max_iterations=3, max_refinements=0))
+    system.residual()
+    system.jacobian()
+    s = Bordered(system)
+    _no_room_for_a_direct_factorisation(monkeypatch)
+    with pytest.raises(np.linalg.LinAlgError, match="with GAMG: .*would need an estimated 2e\\+03 GB"):
+        system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    system.destroy()
+
+
 def test_a_user_preconditioner_under_the_prefix_is_used():
     options = PETSc.Options()
     prefix = "bif_test_jacobi_"
@@ -152,7 +203,8 @@ def test_a_user_preconditioner_under_the_prefix_is_used():
         options.delValue(f"{prefix}pc_type")
 
 
-@pytest.mark.parametrize("bad", [{"strategy": "iterative"}, {"rtol": 0.0}, {"rtol": 2.0}, {"max_iterations": 0}])
+@pytest.mark.parametrize("bad", [{"strategy": "iterative"}, {"rtol": 0.0}, {"rtol": 2.0}, {"max_iterations": 0},
+                                 {"preconditioner": "ilu"}])
 def test_bad_settings_name_the_setting(bad):
     name = next(iter(bad))
     with pytest.raises(InputError, match=name):
