@@ -181,8 +181,8 @@ class FallbackSolver:
     GAMG instead of BoomerAMG (made at the first failure after each `factor`). The two AMG families
     fail at different places: on the granular gas deep in its spinodal (2D P1, f = 0.9, 12161
     dofs) GMRES with BoomerAMG broke down after 200 iterations where GAMG's converged in 195, and
-    BoomerAMG's count grew with the unstable band (128, 458, 1232 on three meshes) where GAMG's
-    stayed at 110-260 (`bench_scaling`'s meshes, measured). Never a silent wrong answer: the run
+    BoomerAMG's count grew with the unstable band (128 and 458 at 4417 dofs, f = 0.85 and 0.9;
+    1232 at 7809 dofs, f = 0.9) where GAMG's stayed at 110-260 (measured). Never a silent wrong answer: the run
     goes on, each fallback logged and counted, or the error names both failures."""
 
     def __init__(self, primary, make_direct, make_second, J: PETSc.Mat):
