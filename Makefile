@@ -103,6 +103,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_bordered
 	$(PYTHON) -m studies.bench_switching
 	$(PYTHON) -m studies.bench_scaling
+	$(PYTHON) -m studies.bench_newton_baseline
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)
