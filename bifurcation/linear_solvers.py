@@ -614,7 +614,7 @@ class BorderingSolver(_Refined):
             self._shell_T = PETSc.Mat().createPython(self.J.getSizes(), _ShiftedJ(self, True), comm=self.J.getComm())
             self._shell_T.setUp()
         if self._P_T is None:
-            self._P_T = self._P.transpose()
+            self._P_T = self._P.transpose(PETSc.Mat())  # without a target petsc4py transposes in place
             self._ksp_T.setOperators(self._shell_T, self._P_T)
             self._ksp_T.setUp()
         return self._ksp_T
@@ -759,7 +759,7 @@ class KrylovSolver(_Refined):
         if transpose not in self._ksp:
             if self._transposed is not None:
                 self._transposed.destroy()
-            self._transposed = self.matrix.mat.transpose()
+            self._transposed = self.matrix.mat.transpose(PETSc.Mat())  # without a target petsc4py transposes in place
             ksp = self._make_ksp()
             ksp.setOperators(self._transposed)
             self._split(ksp)

@@ -3,14 +3,16 @@
 The granular system (fig3, Gamma = 0.9) on P1 rectangles (width 0.6 length, 4 cells per
 particle diameter along the length) at the homogeneous gas state f = 0.6, for a range of field
 sizes N. At each size and for each strategy of the solver seam (`direct`: MUMPS on the whole
-bordered matrix; `bordering`: GMRES + hypre BoomerAMG on J inside block elimination):
+bordered matrix; `bordering`: GMRES + hypre BoomerAMG on J inside block elimination; `krylov`:
+FGMRES on the whole bordered matrix, BoomerAMG on J's block of a Schur field split):
 
 * a Newton iteration of the continuation's corrector: assembly of F and G, of J and its borders,
   and one bordered solve (factorisation included), as `newton.correct` does it;
 * an eigen-solve of the stability analysis (nev = 6, warm-started as along a branch), its
   shift-and-invert through the same seam;
 * the floor of a Newton iteration: one J assembly plus one GMRES + BoomerAMG solve of J to the
-  same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor.
+  same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor for each
+  iterative strategy.
 
 Every time is the median of `--repeats` runs after one warm-up, with its spread (min-max); the
 exponent a of t ~ N^a is a least-squares fit over the sizes. Run under `mpirun -n 2` for the
@@ -41,7 +43,7 @@ from forms.spatial import Domain, spatial_model
 
 FILLING, GAMMA = 0.6, 0.9
 CELLS_PER_DIAMETER = 4
-STRATEGIES = ("direct", "bordering")
+STRATEGIES = ("direct", "bordering", "krylov")
 
 
 def rectangle(unknowns: float) -> Domain:
@@ -107,7 +109,7 @@ def measure(unknowns: float, repeats: int) -> dict:
         system = LinearSystem(model.problem, "f", prefix=f"bench_{strategy}_", solver_settings=settings)
         entry[f"newton_{strategy}"] = _timed(_newton_iteration(system), repeats)
         entry[f"fallbacks_{strategy}"] = system.counts.get("fallbacks", 0)
-        if strategy == "bordering":
+        if strategy == "direct":
             floor, iterations, ksp = _floor(system)
             entry["floor"] = _timed(floor, repeats)
             entry["floor_iterations"] = int(np.median(iterations))
@@ -119,7 +121,8 @@ def measure(unknowns: float, repeats: int) -> dict:
         entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
         entry[f"n_unstable_{strategy}"] = counts[-1]
         stability.destroy()
-    entry["newton_over_floor"] = entry["newton_bordering"]["median"] / entry["floor"]["median"]
+    for strategy in STRATEGIES[1:]:
+        entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
     return entry
 
 
@@ -146,9 +149,10 @@ def main(argv=None) -> dict:
             line = ", ".join(f"{key} {entry[key]['median']:.3g} s [{entry[key]['min']:.3g}-{entry[key]['max']:.3g}]"
                              for key in entry if isinstance(entry[key], dict))
             print(f"N = {entry['unknowns']} (L = {entry['length']:g}, {MPI.COMM_WORLD.size} rank(s)): {line}; "
-                  f"iteration/floor {entry['newton_over_floor']:.2f}, floor GMRES {entry['floor_iterations']} "
-                  f"iterations, fallbacks {entry['fallbacks_bordering']}, unstable {entry['n_unstable_direct']}/"
-                  f"{entry['n_unstable_bordering']}", flush=True)
+                  f"iteration/floor {entry['bordering_over_floor']:.2f} (bordering), "
+                  f"{entry['krylov_over_floor']:.2f} (krylov), floor GMRES {entry['floor_iterations']} iterations, "
+                  f"fallbacks {entry['fallbacks_bordering']}/{entry['fallbacks_krylov']}, unstable "
+                  f"{'/'.join(str(entry[f'n_unstable_{s}']) for s in STRATEGIES)}", flush=True)
     sizes = [e["unknowns"] for e in entries]
     fits = {key: exponent(sizes, [e[key]["median"] for e in entries])
             for key in entries[0] if isinstance(entries[0][key], dict)}

@@ -58,6 +58,28 @@ def test_singular_field_block_against_a_dense_solve(strategy):
 
 
 @pytest.mark.mpi
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_transposed_and_plain_solves_alternate_and_survive_a_new_factorisation(strategy):
+    # a transposed solve must leave the plain system as it was (petsc4py's Mat.transpose() without a
+    # target transposes in place), and a new factorisation must rebuild the transposed one
+    system, s = _assembled(strategy, cells=150, lam=1.0)
+    M, rhs = s.dense()
+    for _ in range(2):
+        for transpose in (False, True, False):  # the first plain solve factorises
+            if transpose:
+                x, y = system.solver.solve(s.f, s.g, transpose=True)
+                assert _error(s, x, y, np.linalg.solve(M.T, rhs)) < 1e-10
+            else:
+                out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+                assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+        system.problem.set_parameter("lambda", 1.5)
+        system.jacobian()
+        s = Bordered(system)
+        M, rhs = s.dense()
+    system.destroy()
+
+
+@pytest.mark.mpi
 @pytest.mark.parametrize("strategy", ["bordering", "krylov"])
 def test_regular_field_block_and_a_new_state(strategy):
     # lambda = 1 (J regular, indefinite), then J at another state with another row and
