@@ -26,7 +26,7 @@ def _state(kind):
     if kind == "gas":  # homogeneous, past the bulk spinodal: several unstable modes, J indefinite
         return spatial_model(params, Domain(dim=1, length=50.0, cells=200), 0.85, GAMMA), None
     if kind == "gas-2d":
-        return spatial_model(params, Domain(dim=2, shape="rectangle", length=20.0, width=10.0, cells=40), 0.85, GAMMA), None
+        return spatial_model(params, Domain(dim=2, shape="rectangle", length=20.0, cells=30), 0.85, GAMMA), None
     if kind == "cluster":  # stable one-front state, eps down to ~1e-17 in its core
         model, _, state = ps.cluster_state(params, 50.0, 0.8, GAMMA)
         return model, state
@@ -56,6 +56,7 @@ def test_an_iterative_inner_solve_gives_the_direct_spectrum_and_count(kind, stra
     assert counts["solve"] > 0  # the seam's solver did the inverse
     assert iterative.count == "window"  # no factorisation, so no inertia
     assert iterative.n_unstable == direct.n_unstable
+    assert (direct.n_unstable > 0) == (kind != "cluster")  # only the one-front cluster is stable
     assert iterative.n_marginal == direct.n_marginal == 0
     scale = direct.window
     assert np.allclose(np.sort_complex(iterative.eigenvalues), np.sort_complex(direct.eigenvalues),
