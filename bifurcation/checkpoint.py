@@ -26,7 +26,7 @@ import numpy as np
 from bifurcation import io
 from bifurcation.errors import InputError
 
-__all__ = ["Checkpoint", "add_resume_argument", "command_signature", "for_command"]
+__all__ = ["Checkpoint", "Records", "add_resume_argument", "command_signature", "for_command"]
 
 MANIFEST = "checkpoint.json"
 
@@ -205,3 +205,44 @@ class _SerialComm:
 
     def bcast(self, value, root=0):
         return value
+
+
+class Records:
+    """The finished pieces of a run (plain JSON-able records, by name) in a checkpoint folder's
+    manifest, rewritten atomically as each piece is saved: a run killed between pieces resumes
+    with the finished ones restored and the rest computed afresh (a run whose pieces are whole
+    branches resumes branch by branch). `signature` as for `Checkpoint`."""
+
+    def __init__(self, checkpoint: Checkpoint, resume: bool):
+        self.checkpoint = checkpoint
+        self.records: dict[str, dict] = {}
+        comm = checkpoint.comm
+        if resume:
+            data = json.loads(checkpoint.manifest.read_text()) if comm.rank == 0 else None
+            data = comm.bcast(data, root=0)
+            if data.get("ranks") != comm.size:
+                raise InputError(f"--resume {checkpoint.folder.parent}: the checkpoint was written by {data.get('ranks')} "
+                                 f"MPI rank(s); resume it on that many, not {comm.size}")
+            if data.get("signature") != checkpoint.signature:
+                changed = sorted(key for key in set(data.get("signature", {})) | set(checkpoint.signature)
+                                 if data.get("signature", {}).get(key) != checkpoint.signature.get(key))
+                raise InputError(f"--resume {checkpoint.folder.parent}: the checkpoint belongs to another run (differs "
+                                 f"in {', '.join(changed)}); resume with the options it was written with")
+            self.records = dict(data.get("records", {}))
+        self._write()
+
+    def get(self, name: str) -> dict | None:
+        """The record saved under `name`, or None."""
+        return self.records.get(name)
+
+    def save(self, name: str, record: dict) -> None:
+        self.records[name] = json.loads(io.dumps(record))
+        self._write()
+
+    def _write(self) -> None:
+        comm = self.checkpoint.comm
+        if comm.rank == 0:
+            self.checkpoint.folder.mkdir(parents=True, exist_ok=True)
+            io.write_json(self.checkpoint.manifest, {"ranks": comm.size, "signature": self.checkpoint.signature,
+                                                     "records": self.records})
+        comm.barrier()

@@ -23,7 +23,7 @@ from bifurcation.newton import State
 from forms.phase_separated import cluster_state, gathered_profile, solve_at
 from forms.spatial import Domain, SpatialModel, spatial_model
 
-__all__ = ["mirrored", "two_front_state"]
+__all__ = ["Unfolding", "mirrored", "two_front_state"]
 
 
 def mirror_coordinates(x: np.ndarray, length: float, copies: int, flip: bool) -> np.ndarray:
@@ -33,6 +33,34 @@ def mirror_coordinates(x: np.ndarray, length: float, copies: int, flip: bool) ->
     local = x - cell * length
     reverse = (cell % 2 == 1) != flip
     return np.where(reverse, length - local, local)
+
+
+class Unfolding:
+    """The map of states of `source` (1D interval [0, l]) onto `target` ([0, copies * l], copies x
+    the cells of the same degree): `mirror_coordinates` at the target's dofs, matched once with the
+    source's dofs; calling it on a source State returns the target's State (nodal values copied,
+    exact). Raises ConvergenceError where a target dof has no image among the source's."""
+
+    def __init__(self, source: SpatialModel, target: SpatialModel, copies: int, flip: bool):
+        self.source, self.target = source, target
+        length = source.domain.length
+        xs, _ = gathered_profile(source, source.problem.x)
+        V = target.problem.u.function_space
+        self.owned = V.dofmap.index_map.size_local
+        image = mirror_coordinates(V.tabulate_dof_coordinates()[:self.owned, 0], length, copies, flip)
+        nearest = np.clip(np.searchsorted(xs, image), 1, len(xs) - 1)
+        nearest = np.where(np.abs(xs[nearest - 1] - image) < np.abs(xs[nearest] - image), nearest - 1, nearest)
+        mismatch = float(np.max(np.abs(xs[nearest] - image), initial=0.0))
+        if mismatch > 1e-9 * length:  # a dof without an image among the source's: meshes do not match
+            raise ConvergenceError(f"mirrored dofs miss the source's by {mismatch:.3g}")
+        self.nearest = nearest
+
+    def __call__(self, state: State) -> State:
+        _, us = gathered_profile(self.source, state.u)
+        u = self.target.problem.x.duplicate()
+        u.getArray()[:self.owned] = us[self.nearest]
+        u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return State(u, state.s.copy(), state.p)
 
 
 def mirrored(source: SpatialModel, state: State, copies: int = 2, flip: bool = False) -> tuple[SpatialModel, State]:
@@ -51,21 +79,8 @@ def mirrored(source: SpatialModel, state: State, copies: int = 2, flip: bool = F
     target_domain = Domain(1, "interval", copies * domain.length, None, copies * domain.cells, domain.degree)
     target = spatial_model(source.params, target_domain, f, gamma, unknown=source.unknown, mass=source.mass_kind,
                            comm=source.mesh.comm)
-    xs, us = gathered_profile(source, state.u)
-    V = target.problem.u.function_space
-    n = V.dofmap.index_map.size_local
-    x = V.tabulate_dof_coordinates()[:n, 0]
-    image = mirror_coordinates(x, domain.length, copies, flip)
-    nearest = np.clip(np.searchsorted(xs, image), 1, len(xs) - 1)
-    nearest = np.where(np.abs(xs[nearest - 1] - image) < np.abs(xs[nearest] - image), nearest - 1, nearest)
-    mismatch = float(np.max(np.abs(xs[nearest] - image), initial=0.0))
-    if mismatch > 1e-9 * domain.length:  # a dof without an image among the source's: meshes do not match
-        raise ConvergenceError(f"mirrored dofs miss the source's by {mismatch:.3g}")
-    u = target.problem.x.duplicate()
-    u.getArray()[:n] = us[nearest]
-    u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-    result = State(u, state.s.copy(), state.p)
-    target.problem.x.getArray()[:] = u.getArray(readonly=True)
+    result = Unfolding(source, target, copies, flip)(state)
+    target.problem.x.getArray()[:] = result.u.getArray(readonly=True)
     target.problem.set_scalars(state.s)
     return target, result
 
