@@ -102,6 +102,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_assembly
 	$(PYTHON) -m studies.bench_bordered
 	$(PYTHON) -m studies.bench_switching
+	$(PYTHON) -m studies.bench_diagram
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)

@@ -219,7 +219,10 @@ def diagram(params: ModelParameters, domain, settings: DiagramSettings = Diagram
         full = spatial_model(params, domain, settings.f_start, comm=comm)
     except ParameterError as error:
         raise InputError(error.for_option(f"--{error.name}")) from None
-    timing = {"homogeneous_s": 0.0, "continuation_s": 0.0, "switching_s": 0.0, "eigen_s": 0.0, "restored": 0}
+    # seconds: continuation (the homogeneous branches, the sub-boxes' to their branch points, and the
+    # sub-box branches), eigen (the eigen-solves on [0, L]), switching (entering the sub-box branches),
+    # unfolding (the maps, fronts, streams and fields); restored: branches taken from --resume
+    timing = {"continuation_s": 0.0, "eigen_s": 0.0, "switching_s": 0.0, "unfolding_s": 0.0, "restored": 0}
     result = GranularDiagram(params, domain, settings, [], timing, comm.size, full if keep_states else None)
 
     def restored(name: str) -> GranularBranch | None:
@@ -298,9 +301,9 @@ def _homogeneous(full, params, settings: DiagramSettings, out, timing: dict) -> 
         if series is not None:
             series.close()
     seconds = time.perf_counter() - started
-    timing["homogeneous_s"] += seconds
-    timing["continuation_s"] += seconds - branch.seconds.get("eigen_eigen", 0.0)
-    timing["eigen_s"] += branch.seconds.get("eigen_eigen", 0.0)
+    eigen = branch.seconds.get("eigen_eigen", 0.0) + branch.seconds.get("eigen_assemble", 0.0)
+    timing["continuation_s"] += seconds - eigen
+    timing["eigen_s"] += eigen
     points = _columns(branch.points, fronts)
     branch_points = []
     for bp in branch.branch_points:
@@ -354,8 +357,7 @@ def _n_front(full, params, domain, settings: DiagramSettings, n: int, index: int
     point.destroy()
     followed = time.perf_counter() - started - homogeneous
     continuation_seconds = phase.branch.seconds.get("total", 0.0)
-    timing["homogeneous_s"] += homogeneous
-    timing["continuation_s"] += continuation_seconds
+    timing["continuation_s"] += homogeneous + continuation_seconds
     timing["switching_s"] += followed - continuation_seconds
     folds = [{"f": fold["f"], "p": fold["p"]} for fold in phase.folds]
     fold_after = [e.index for e in phase.branch.events_of("fold")]
@@ -403,7 +405,6 @@ def _unfold(full, sub, phase, n: int, flip: bool, branch: GranularBranch, settin
             load_field(full.problem, unfolded.u, unfolded.s)
             full.problem.set_parameter("f", unfolded.p)
             spectrum = solver.compute()
-            eigen += spectrum.seconds
             values = {"f": row["f"], "p": row["p"], "n_unstable": spectrum.n_unstable, "marginal": spectrum.marginal,
                       "floor": spectrum.floor, "fronts": count_fronts(full, unfolded.u),
                       "eigenvalues": [float(v.real) for v in spectrum.eigenvalues[:n + 1]],
@@ -416,14 +417,17 @@ def _unfold(full, sub, phase, n: int, flip: bool, branch: GranularBranch, settin
                 series.write(float(i), {"f": row["f"]})
             log.info("%d fronts, sign %+d: f = %.10f  p = %.8g  unstable %d%s", n, branch.sign, row["f"], row["p"],
                      spectrum.n_unstable, " (marginal)" if spectrum.marginal else "")
+        eigen = sum(solver.seconds.values())  # its assembly and solves
     finally:
         solver.destroy()
         writer.close()
         if series is not None:
             series.close()
+    seconds = time.perf_counter() - started
     timing["eigen_s"] += eigen
+    timing["unfolding_s"] += seconds - eigen
     branch.points = columns
-    branch.seconds = {"unfold_and_eigen_s": time.perf_counter() - started, "eigen_s": eigen}
+    branch.seconds = {"unfold_and_eigen_s": seconds, "eigen_s": eigen}
     if out is not None:
         branch.stream, branch.fields = f"{name}.jsonl", f"{name}.xdmf"
     if settings.depth >= 2:
