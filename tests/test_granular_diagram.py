@@ -71,41 +71,42 @@ def test_each_n_front_branch_has_n_fronts_one_fold_and_reaches_f_stop_without_wa
         assert set(p["fronts"]) == {b["fronts"]}
         assert len(b["folds"]) == 1 and b["error"] is None and b["stop_reason"] == "parameter bound"
         assert max(p["f"]) == pytest.approx(0.97, abs=1e-12)
-        # below the fold f rises monotonically to f_stop: no wandering back and forth
+        # f falls to the fold and rises from it to f_stop: no wandering back and forth
         fold = int(np.argmin(p["f"]))
         assert np.all(np.diff(p["f"][:fold + 1]) < 0) and np.all(np.diff(p["f"][fold:]) > 0)
 
-
 def _check_morse_index(data: dict) -> int:
     """n - 1 unstable eigenvalues at every n-front state past the sub-box's fold (the clusters with
-    their plateaus; before it lie the critical nuclei between the branch point and the fold, with
-    the sub-box's own unstable mode besides) wherever no eigenvalue is within the floor; where one
-    is, the state is marginal and has fewer, and an n-front state is never reported stable.
-    Returns the number of points checked above the floor."""
+    their plateaus), n before it (the critical nuclei between the branch point and the fold: the
+    sub-box's own unstable mode besides), wherever no eigenvalue is within the floor; where one is,
+    the state is marginal and has fewer, and an n-front state is never reported stable. Returns the
+    number of points checked above the floor."""
     checked = 0
     for b in _followed(data):
         n, p = b["fronts"], b["points"]
-        fold = int(np.argmin(p["f"]))
-        for i in range(fold + 1, len(p["f"])):
-            count, marginal, floor = p["n_unstable"][i], p["marginal"][i], p["floor"][i]
+        (fold,) = [c["after_point"] for c in b["branch_points"] if c["kind"] == "fold"]
+        for i, (count, marginal, floor) in enumerate(zip(p["n_unstable"], p["marginal"], p["floor"])):
+            expected = n - 1 if i > fold else n
             assert floor > 0
             if count == 0 and n >= 2:
                 assert marginal
             if marginal:
-                assert count < n - 1
+                assert count < expected
                 continue
-            assert count == n - 1, (n, b["sign"], p["f"][i], p["eigenvalues"][i], floor)
+            assert count == expected, (n, b["sign"], p["f"][i], p["eigenvalues"][i], floor)
             # the smallest of the unstable ones lies above the floor, the next one below zero
             values = sorted(p["eigenvalues"][i], reverse=True)
-            if n >= 2:
-                assert values[n - 2] > floor
-            assert values[n - 1] < 0
+            if expected:
+                assert values[expected - 1] > floor
+            if expected < len(values):
+                assert values[expected] < 0
             checked += 1
     return checked
 
 
+
 def test_every_n_front_state_has_n_minus_1_unstable_eigenvalues_above_the_floor(box100):
-    assert _check_morse_index(box100.as_record()) > 250
+    assert _check_morse_index(box100.as_record()) > 300
 
 
 def test_clusters_at_both_walls_fall_below_the_floor_and_are_reported_marginal(box100):
@@ -246,7 +247,7 @@ def test_the_command_writes_the_tree_streams_fields_and_plot(small):
 
 def test_the_morse_index_holds_at_l_50_where_the_eigenvalues_are_larger(small):
     _, data = small
-    assert _check_morse_index(data) > 150
+    assert _check_morse_index(data) > 200
     # at L = 50 the two-front states' coarsening eigenvalue stays above the floor up to f = 0.97
     for b in _followed(data):
         if b["fronts"] == 2:
