@@ -4,16 +4,11 @@ reflection carry n fronts and the Morse index n - 1 of an n-layer state under a 
 the command writes, refuses, resumes, and gives the same diagram under MPI."""
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_env
+from test_checkpoint import _kill_when, _run
 
 pytestmark = pytest.mark.xdist_group("granular_diagram")
 
@@ -210,17 +205,6 @@ def test_deflation_at_f_08_finds_the_diagrams_states_and_no_other(box100):
 SMALL = ["diagram", "--length", "50", "--fronts", "3", "--quiet"]
 
 
-def _command(*args):
-    return [sys.executable, "-m", "bifurcation", *args]
-
-
-def _run(*args, check=True):
-    done = subprocess.run(_command(*args), cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
-    if check:
-        assert done.returncode == 0, done.stderr[-2000:]
-    return done
-
-
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     """`granular-bif diagram` at L = 50, n = 1 to 3: its folder and JSON."""
@@ -284,14 +268,8 @@ def _comparable(data: dict) -> list[dict]:
 def test_a_killed_diagram_resumes_branch_by_branch_to_the_uninterrupted_result(small, tmp_path):
     _, expected = small
     killed = tmp_path / "killed"
-    process = subprocess.Popen(_command(*SMALL, "--out", str(killed)), cwd=ROOT, env=run_env(),
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 300
-    while _records(killed) < 3 and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)  # the homogeneous branch and the one-front pair are saved
-    assert process.poll() is None, "the run ended before it could be killed"
-    os.kill(process.pid, signal.SIGKILL)
-    process.wait()
+    # killed once the homogeneous branch and the one-front pair are saved, in the two-front pair
+    _kill_when([*SMALL, "--out", str(killed)], lambda: _records(killed) >= 3)
     assert not (killed / "diagram.json").exists()
     _run(*SMALL, "--resume", str(killed))
     resumed = json.loads((killed / "diagram.json").read_text())
