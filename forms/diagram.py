@@ -415,7 +415,7 @@ def _unfold(full, sub, phase, n: int, flip: bool, branch: GranularBranch, settin
             writer.write({"type": "point", "branch": branch.id, "index": i, **values})
             if series is not None:
                 series.write(float(i), {"f": row["f"]})
-            log.info("%d fronts, sign %+d: f = %.10f  p = %.8g  unstable %d%s", n, branch.sign, row["f"], row["p"],
+            log.info("%d-front branch, sign %+d: f = %.10f  p = %.8g  unstable %d%s", n, branch.sign, row["f"], row["p"],
                      spectrum.n_unstable, " (marginal)" if spectrum.marginal else "")
         eigen = sum(solver.seconds.values())  # its assembly and solves
     finally:

@@ -61,17 +61,21 @@ def _run(args: argparse.Namespace) -> Report:
     return Report(_summary(data), data, figures(data))
 
 
+def _fronts(n: int) -> str:
+    return f"{n} front{'s' * (n > 1)}"
+
+
 def _summary(data: dict) -> str:
     d = data["domain"]
     lines = [f"diagram of the interval of length {d['length']:g} ({d['cells']} cells, P{d['degree']}) at Gamma = "
              f"{data['gamma']:g}: {len(data['branches'])} branches, {data['timing']['total_s']:.1f} s"]
     for b in data["branches"]:
         if b["mirror_of"] is not None:
-            lines.append(f"  branch {b['id']}: {b['fronts']} fronts, sign {b['sign']:+d}: mirror image ({b['symmetry']}) "
+            lines.append(f"  branch {b['id']}: {_fronts(b['fronts'])}, sign {b['sign']:+d}: mirror image ({b['symmetry']}) "
                          f"of branch {b['mirror_of']}")
             continue
         p = b["points"]
-        what = "homogeneous" if b["kind"] == "homogeneous" else f"{b['fronts']} fronts, sign {b['sign']:+d}"
+        what = "homogeneous" if b["kind"] == "homogeneous" else f"{_fronts(b['fronts'])}, sign {b['sign']:+d}"
         folds = ", ".join(f"{fold['f']:.6g}" for fold in b["folds"]) or "none"
         lines.append(f"  branch {b['id']} ({what}): {len(p['f'])} points, f from {min(p['f']):.6g} to {max(p['f']):.6g} "
                      f"({b['error'] or b['stop_reason']}), folds at f = {folds}, unstable counts "

@@ -43,7 +43,8 @@ def diagram_figure(data: dict):
             continue
         p = branch["points"]
         colour = "k" if branch["kind"] == "homogeneous" else colours[branch["fronts"] % 10]
-        name = "homogeneous" if branch["kind"] == "homogeneous" else f"{branch['fronts']} fronts, sign {branch['sign']:+d}"
+        n = branch["fronts"]
+        name = "homogeneous" if branch["kind"] == "homogeneous" else f"{n} front{'s' * (n > 1)}, sign {branch['sign']:+d}"
         kinds = styles(p)
         _pieces(left, p["f"], p["p"], kinds, colour, name)
         _pieces(right, p["f"], p["n_unstable"], kinds, colour, None)
