@@ -64,6 +64,7 @@ __all__ = ["DiagramSettings", "GranularBranch", "GranularDiagram", "diagram", "c
            "states_at"]
 
 log = logging.getLogger(__name__)
+SUB_BOX_START = 0.01  # how far below its branch point a sub-box's homogeneous branch starts
 
 
 def _stability_settings():
@@ -203,7 +204,7 @@ def diagram(params: ModelParameters, domain, settings: DiagramSettings = Diagram
     """
     from mpi4py import MPI
 
-    from forms.spatial import spatial_model
+    from forms.spatial import finite_size_spinodal, spatial_model
 
     comm = MPI.COMM_WORLD if comm is None else comm
     if domain.dim != 1 or domain.shape != "interval":
@@ -213,6 +214,13 @@ def diagram(params: ModelParameters, domain, settings: DiagramSettings = Diagram
         raise InputError(f"--cells {domain.cells} is not allowed with --fronts {settings.fronts}: it must be a multiple "
                          f"of {multiple} (the n-front branch is followed on [0, L/n] with cells/n cells), e.g. "
                          f"{default_cells(domain.length, settings.fronts)}")
+    try:
+        first = finite_size_spinodal(params, math.pi / domain.length)
+    except ParameterError as error:
+        raise InputError(error.for_option(f"--{error.name}")) from None
+    if not settings.f_start < first:
+        raise InputError(f"--f-start {settings.f_start:g} must lie below the box's first branch point (the dispersion "
+                         f"relation's f = {first:.6g}): the homogeneous state must be stable there")
     out = None if out is None else Path(out)
     started = time.perf_counter()
     try:
@@ -276,9 +284,6 @@ def _homogeneous(full, params, settings: DiagramSettings, out, timing: dict) -> 
     length = full.domain.length
     analytic = [finite_size_spinodal(params, n * math.pi / length) for n in range(1, settings.fronts + 3)]
     stop = min(settings.f_stop, 0.5 * (analytic[settings.fronts - 1] + analytic[settings.fronts]))
-    if not settings.f_start < analytic[0]:
-        raise InputError(f"--f-start {settings.f_start:g} must lie below the box's first branch point (the dispersion "
-                         f"relation's f = {analytic[0]:.6g}): the homogeneous state must be stable there")
     stability = StabilitySolver(full.problem, _stability_settings())
     series = _series(out, "branch-0.xdmf", full, "f")
     fronts = []
@@ -340,12 +345,14 @@ def _n_front(full, params, domain, settings: DiagramSettings, n: int, index: int
 
     started = time.perf_counter()
     length = domain.length / n
+    # the sub-box's first branch point is the box's n-th: its homogeneous branch starts just below it
+    start = max(settings.f_start, bp["f"] - SUB_BOX_START)
     sub = spatial_model(params, Domain(1, "interval", length, None, domain.cells // n, domain.degree),
-                        settings.f_start, comm=full.mesh.comm)
+                        start, comm=full.mesh.comm)
     first, second = (finite_size_spinodal(params, k * math.pi / length) for k in (1, 2))
     stability = StabilitySolver(sub.problem, ps.STABILITY)
     try:
-        _, point = ps.first_branch_point(sub, (settings.f_start, 0.5 * (first + second)), stability)
+        _, point = ps.first_branch_point(sub, (start, 0.5 * (first + second)), stability)
     finally:
         stability.destroy()
     homogeneous = time.perf_counter() - started
