@@ -5,11 +5,13 @@ each n-front branch followed to f = 0.97 (`forms.diagram.diagram`). A warm-up ru
 forms (JIT cache); the figures are medians over `--repeats` runs of the wall time and its split:
 continuation (the homogeneous branches and the sub-box branches), eigen (the eigen-solves on the
 whole box, assembly included), switching (entering the sub-box branches) and unfolding (the maps,
-the fronts' count). Prints one JSON object.
+the fronts' count), and the process's CPU seconds (which a machine shared with other work
+inflates less than the wall time). Prints one JSON object.
 """
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 
@@ -19,13 +21,16 @@ from forms.parameters import preset
 from forms.spatial import Domain
 
 SPLIT = ("continuation_s", "eigen_s", "switching_s", "unfolding_s", "total_s")
+TIMES = (*SPLIT, "cpu_s")
 
 
 def one_run() -> dict:
+    cpu = time.process_time()
     domain = Domain(1, "interval", 100.0, None, default_cells(100.0, 4), 1)
     result = diagram(preset("fig3"), domain, DiagramSettings(depth=2, fronts=4))
     points = sum(len(b.points["f"]) for b in result.followed())
-    return {**{key: result.timing[key] for key in SPLIT}, "branches": len(result.branches), "points": points}
+    return {**{key: result.timing[key] for key in SPLIT}, "cpu_s": time.process_time() - cpu,
+            "branches": len(result.branches), "points": points}
 
 
 def main() -> None:
@@ -34,7 +39,7 @@ def main() -> None:
     args = parser.parse_args()
     one_run()  # warm-up: JIT
     runs = [one_run() for _ in range(args.repeats)]
-    report = {"diagram_L100_depth2": {f"{key}_median": float(np.median([run[key] for run in runs])) for key in SPLIT}
+    report = {"diagram_L100_depth2": {f"{key}_median": float(np.median([run[key] for run in runs])) for key in TIMES}
               | {"branches": runs[-1]["branches"], "points_on_the_box": runs[-1]["points"], "repeats": args.repeats}}
     if io.is_root():
         print(io.dumps(report))
