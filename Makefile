@@ -104,6 +104,7 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_switching
 	$(PYTHON) -m studies.bench_scaling
 	$(PYTHON) -m studies.bench_newton_baseline
+	$(PYTHON) -m studies.bench_diagram
 
 # The plots shown in docs/results.md.
 figures: deps $(INSTALLED)
