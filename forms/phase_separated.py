@@ -157,7 +157,7 @@ def _describe(switched: SwitchedBranch, states: list[State]) -> PhaseSeparatedBr
     if not branch.points:
         return PhaseSeparatedBranch(switched, [], [], [], math.nan, states)
     table = rows(branch)
-    folds = [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
+    folds = [_located(branch, e) for e in branch.events_of("fold")]
     counts = [row["n_unstable"] for row in table]
     # a count that differs from both neighbours at a single point, through an eigenvalue far from
     # zero: the eigen-solve's spurious eigenvalue (see ConfirmedStability), reported but flagged
@@ -166,21 +166,32 @@ def _describe(switched: SwitchedBranch, states: list[State]) -> PhaseSeparatedBr
     changes = []
     for bp in branch.branch_points:
         # the count changes at a fold too (an eigenvalue crosses zero there): recognised by its place
-        at_fold = any(abs(bp.value - fold["f"]) <= 1e-8 for fold in folds)
+        at_fold = any(abs(bp.value - fold[branch.parameter]) <= 1e-8 for fold in folds)
         suspect = bp.index in isolated or bp.index + 1 in isolated
-        changes.append({"f": bp.value, "p": bp.record["functionals"]["p"], "n_unstable_before": bp.count_before,
+        changes.append({**_located(branch, bp), "n_unstable_before": bp.count_before,
                         "n_unstable_after": bp.count_after, "at_fold": at_fold, "isolated_point": suspect,
                         "kind": "fold" if at_fold else bp.kind})
     contrast = min(point.observables["eps_max"] / point.observables["eps_min"] for point in branch.points)
     if not contrast > 1.0 + 1e-3 * switched.amplitude:
         raise ConvergenceError(f"switched branch (sign {switched.sign:+d}) is homogeneous somewhere: "
                                f"min eps_max/eps_min = {contrast:.6g}")
+    name = branch.parameter
     for fold in folds:
-        log.info("fold at f = %.10g, p = %.10g", fold["f"], fold["p"])
+        log.info("fold at %s = %.10g, p = %.10g", name, fold[name], fold["p"])
     for change in changes:
-        log.info("unstable count %d -> %d at f = %.10g (%s)", change["n_unstable_before"], change["n_unstable_after"],
-                 change["f"], change["kind"])
+        log.info("unstable count %d -> %d at %s = %.10g (%s)", change["n_unstable_before"], change["n_unstable_after"],
+                 name, change[name], change["kind"])
     return PhaseSeparatedBranch(switched, table, folds, changes, contrast, states)
+
+
+def _located(branch, event) -> dict:
+    """f and p of an event (a fold, a branch point) on a branch; continued in another parameter, its
+    value too, under that parameter's name."""
+    found = {"f": event.value if branch.parameter == "f" else event.record["parameters"]["f"],
+             "p": event.record["functionals"]["p"]}
+    if branch.parameter != "f":
+        found[branch.parameter] = event.value
+    return found
 
 
 def state_at(model: SpatialModel, branch: PhaseSeparatedBranch, f: float) -> State:

@@ -1,4 +1,5 @@
-"""The `branches` subcommand: the spatial problem on a mesh, its homogeneous branch continued in f,
+"""The `branches` subcommand: the spatial problem on a mesh, its homogeneous branch continued in f
+(or in Gamma at fixed f, `--param gamma`),
 the spectrum along it, its branch points (the finite-size spinodal and the modes after it) and the
 switched branches. Options and output only: the run is `forms.branches.branches`."""
 from __future__ import annotations
@@ -8,7 +9,7 @@ import argparse
 from bifurcation.checkpoint import add_resume_argument, command_signature, for_command
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
-from forms.branches import SOLVERS, STREAM, BranchesSettings, branches, describe, to_json
+from forms.branches import PARAMETERS, SOLVERS, STREAM, SYMBOLS, BranchesSettings, branches, describe, to_json
 from forms.commands.granular import add_model_options, model_from_args
 
 __all__ = ["COMMANDS"]
@@ -31,10 +32,19 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="cells along the length (the disk: cell size L/N; default 4 per diameter in 1D, 2 in 2D)")
     group.add_argument("--degree", type=int, choices=(1, 2), default=1, help="Lagrange degree (default 1)")
     group = parser.add_argument_group("continuation")
+    group.add_argument("--param", choices=PARAMETERS, default=DEFAULTS.param,
+                       help="continuation parameter: the filling fraction f (at --gamma) or Gamma (at --f) "
+                            f"(default {DEFAULTS.param})")
     group.add_argument("--f-start", type=number("0 < f < 1"), default=DEFAULTS.f_start, metavar="F",
                        help=f"first f (default {DEFAULTS.f_start:g})")
     group.add_argument("--f-stop", type=number("0 < f < 1"), default=DEFAULTS.f_stop, metavar="F",
                        help=f"last f (default {DEFAULTS.f_stop:g})")
+    group.add_argument("--f", type=number("0 < f < 1"), default=DEFAULTS.f, metavar="F",
+                       help=f"the fixed filling fraction with --param gamma (default {DEFAULTS.f:g})")
+    group.add_argument("--gamma-start", type=number("gamma1 < gamma <= 1e50"), default=DEFAULTS.gamma_start, metavar="G",
+                       help=f"first Gamma with --param gamma (default {DEFAULTS.gamma_start:g})")
+    group.add_argument("--gamma-stop", type=number("gamma1 < gamma <= 1e50"), default=DEFAULTS.gamma_stop, metavar="G",
+                       help=f"last Gamma with --param gamma (default {DEFAULTS.gamma_stop:g})")
     group.add_argument("--step", type=number("1e-6 <= step <= 0.2"), default=DEFAULTS.step, metavar="H",
                        help=f"largest arclength step (default {DEFAULTS.step:g})")
     group.add_argument("--max-steps", type=count(1), default=DEFAULTS.max_steps, metavar="N",
@@ -52,11 +62,13 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="switch at these branch points of the homogeneous branch, counted from 0 in the "
                             "order they are found, or at all (default: the first; on the disk the first "
                             "axisymmetric one)")
-    group.add_argument("--switch-stop", type=number("0 < f < 1"), default=DEFAULTS.switch_stop, metavar="F",
-                       help=f"the switched branches are followed in f up to F (default {DEFAULTS.switch_stop:g})")
-    group.add_argument("--switch-low", type=number("0 < f < 1"), default=None, metavar="F",
-                       help="and down to F (default --f-start): a subcritical branch leaves backwards and "
-                            "turns at a fold that can lie far below its branch point")
+    group.add_argument("--switch-stop", type=number("0 < f < 1, or gamma > gamma1"), default=None, metavar="X",
+                       help="the switched branches are followed in the continuation parameter up to X (default "
+                            "f = 0.97; with --param gamma the larger of --gamma-start and --gamma-stop)")
+    group.add_argument("--switch-low", type=number("0 < f < 1, or gamma > gamma1"), default=None, metavar="X",
+                       help="and down to X (default the lower end of the homogeneous branch's range): a subcritical "
+                            "branch leaves towards the stable side (lower f, higher Gamma) and turns at a fold "
+                            "that can lie far from its branch point")
     add_resume_argument(parser)
     add_model_options(parser)
 
@@ -91,7 +103,8 @@ def _settings(args: argparse.Namespace) -> BranchesSettings:
                             nev=args.nev, switch=not args.no_switch,
                             switch_at=None if args.switch_at is None else
                             ("all" if args.switch_at == "all" else tuple(args.switch_at)),
-                            switch_stop=args.switch_stop, switch_low=args.switch_low, solver=args.solver)
+                            switch_stop=args.switch_stop, switch_low=args.switch_low, solver=args.solver,
+                            param=args.param, f=args.f, gamma_start=args.gamma_start, gamma_stop=args.gamma_stop)
 
 
 def _run(args: argparse.Namespace) -> Report:
@@ -108,19 +121,26 @@ def _run(args: argparse.Namespace) -> Report:
 
 def _summary(result) -> str:
     h, domain = result.homogeneous, result.domain
+    name = result.settings.param
+    symbol = SYMBOLS[name]
+    along = lambda point: getattr(point, name)
+    fixed = "" if name == "f" else f" at f = {result.settings.f:.12g}"
     lines = [f"homogeneous branch on the {describe(domain)} ({domain.cells} cells, P{domain.degree}, "
-             f"{result.unknowns} unknowns): {len(h)} points from f = {h[0].f:.12g} to {h[-1].f:.12g} "
-             f"({result.stop_reason}), {result.timing['total_s']:.2f} s"]
+             f"{result.unknowns} unknowns){fixed}: {len(h)} points from {symbol} = {along(h[0]):.12g} to "
+             f"{along(h[-1]):.12g} ({result.stop_reason}), {result.timing['total_s']:.2f} s"]
     if not result.branch_points:
         lines.append("  no eigenvalue crosses zero: the homogeneous state keeps its stability")
     for b in result.branch_points:
-        analytic = "" if b.f_analytic is None else f"; dispersion relation: {b.f_analytic:.12g}"
+        if name == "f":
+            analytic = "" if b.f_analytic is None else f"; dispersion relation: {b.f_analytic:.12g}"
+        else:
+            analytic = "" if b.gamma_analytic is None else f"; dispersion relation: {b.gamma_analytic:.12g}"
         error = "?" if b.parameter_error is None else f"{b.parameter_error:.1e}"
-        lines.append(f"  {b.kind} at f = {b.f:.12g} (+- {error}{analytic}), p = {b.p:.10g}, "
+        lines.append(f"  {b.kind} at {symbol} = {along(b):.12g} (+- {error}{analytic}), p = {b.p:.10g}, "
                      f"mode {b.mode} (k = {b.k:.6g}), multiplicity {b.multiplicity}, "
                      f"unstable {b.n_unstable_before} -> {b.n_unstable_after}")
     for fold in result.folds:
-        lines.append(f"  fold of switched branch {fold.branch} at f = {fold.f:.12g}, p = {fold.p:.10g}")
+        lines.append(f"  fold of switched branch {fold.branch} at {symbol} = {along(fold):.12g}, p = {fold.p:.10g}")
     for b in result.switched:
         if not b.followed:
             lines.append(f"  branch point {b.record['from_branch_point']}: {b.record['error']}")
@@ -128,10 +148,11 @@ def _summary(result) -> str:
         stopped = f"stopped: {b['error']}" if b.get("error") else b["stop_reason"]
         lines.append(f"  switched branch {i} (from branch point {b['from_branch_point']}, direction {b['direction']}, "
                      f"sign {b['sign']:+d}, "
-                     f"leaves {b['leaves']}): {len(b['f'])} points, f from {min(b['f']):.6g} to {max(b['f']):.6g} ({stopped}), "
-                     f"smallest zeta - 1 = {min(b['eps_min']):.3g}")
+                     f"leaves {b['leaves']}): {len(b['f'])} points, {symbol} from {min(b[name]):.6g} to "
+                     f"{max(b[name]):.6g} ({stopped}), smallest zeta - 1 = {min(b['eps_min']):.3g}")
     if result.binodal and result.switched:
-        lines.append(f"  area rule at this Gamma: P* = {result.binodal['P']:.10g}, f_gas = {result.binodal['f_gas']:.10g}")
+        where = "this Gamma" if name == "f" else f"Gamma = {result.binodal['gamma']:.10g} (its gas at this f)"
+        lines.append(f"  area rule at {where}: P* = {result.binodal['P']:.10g}, f_gas = {result.binodal['f_gas']:.10g}")
     followed = [r.record for r in result.followed]
     stalled = sum(p.newton_reason != "converged" for p in h) + sum(
         reason != "converged" for b in followed for reason in b["newton_reason"])
@@ -145,8 +166,9 @@ def _summary(result) -> str:
 COMMANDS = [Command("branches", "spatial problem on a mesh: homogeneous branch, its spectrum and branch points",
                     _arguments, _run,
                     files=("branches.png", "eigenvalues.png", "modes.png", "profiles.png", f"{STREAM} (streamed point by point)",
-                           "homogeneous.xdmf/.h5 (zeta, f and the critical modes, for ParaView; time: f)",
-                           "branch_<i>.xdmf/.h5 (zeta and f along each switched branch; time: f, or the "
-                           "arclength where f turns)",
+                           "homogeneous.xdmf/.h5 (zeta, the parameter f or gamma and the critical modes, for "
+                           "ParaView; time: the parameter where it increases, else the arclength)",
+                           "branch_<i>.xdmf/.h5 (zeta and the parameter along each switched branch; time: the "
+                           "parameter, or the arclength where it turns)",
                            "switched_<branch point>_<direction>_<plus|minus>.jsonl (each switched branch, streamed)",
                            "checkpoint/"))]

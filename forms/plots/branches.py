@@ -35,6 +35,13 @@ def figures(result: BranchesResult, preset: str | None = None) -> dict:
     return written
 
 
+def _axis(result: BranchesResult) -> tuple[str, str, str]:
+    """The continued parameter's name (the key of its values), its axis label and its symbol in titles."""
+    if result.settings.param == "gamma":
+        return "gamma", r"$\Gamma$", r"$\Gamma$"
+    return "f", r"filling fraction $f$", "f"
+
+
 def mirror_groups(result: BranchesResult) -> list[list[int]]:
     """The followed switched branches (indices into result.followed) grouped by curve: a pair of
     halves from the same branch point and kernel direction, of opposite signs, whose f, p curves
@@ -56,7 +63,8 @@ def mirror_groups(result: BranchesResult) -> list[list[int]]:
 
 
 def _span(result: BranchesResult) -> tuple[float, float]:
-    f = [p.f for p in result.homogeneous] + [x for b in result.followed for x in b.record["f"]]
+    name = _axis(result)[0]
+    f = [getattr(p, name) for p in result.homogeneous] + [x for b in result.followed for x in b.record[name]]
     p = [q.p for q in result.homogeneous] + [x for b in result.followed for x in b.record["p"]]
     return (np.ptp(f) or 1.0), (np.ptp(p) or 1.0)
 
@@ -64,8 +72,9 @@ def _span(result: BranchesResult) -> tuple[float, float]:
 def _mirror(a: dict, b: dict, span: tuple[float, float]) -> bool:
     if (a["from_branch_point"], a["direction"]) != (b["from_branch_point"], b["direction"]) or a["sign"] == b["sign"]:
         return False
-    pa = np.column_stack([np.asarray(a["f"]) / span[0], np.asarray(a["p"]) / span[1]])
-    pb = np.column_stack([np.asarray(b["f"]) / span[0], np.asarray(b["p"]) / span[1]])
+    name = "gamma" if "gamma" in a else "f"
+    pa = np.column_stack([np.asarray(a[name]) / span[0], np.asarray(a["p"]) / span[1]])
+    pb = np.column_stack([np.asarray(b[name]) / span[0], np.asarray(b["p"]) / span[1]])
     return _off_curve(pa, pb) <= SAME_CURVE and _off_curve(pb, pa) <= SAME_CURVE
 
 
@@ -107,7 +116,8 @@ def _stability_styled(axes, f, p, n_unstable, color: str, label: str) -> None:
 def _title(result: BranchesResult, preset: str | None) -> str:
     d = result.domain
     named = f"{preset}, " if preset else ""
-    return f"{named}$\\Gamma$ = {result.params.gamma:g}, {d.shape} L = {d.length:g}, {d.cells} cells P{d.degree}"
+    fixed = f"f = {result.settings.f:g}" if result.settings.param == "gamma" else f"$\\Gamma$ = {result.params.gamma:g}"
+    return f"{named}{fixed}, {d.shape} L = {d.length:g}, {d.cells} cells P{d.degree}"
 
 
 def branch_diagram(result: BranchesResult, preset: str | None = None):
@@ -119,28 +129,35 @@ def branch_diagram(result: BranchesResult, preset: str | None = None):
     # the legend below the diagram, in axes of its own: the branches fill every corner of the plot
     axes, legend = figure.subplots(2, 1, height_ratios=(3.0, 1.0))
     h = result.homogeneous
-    _stability_styled(axes, [p.f for p in h], [p.p for p in h], [p.n_unstable for p in h], "C0", "homogeneous")
+    name, label_x, _ = _axis(result)
+    _stability_styled(axes, [getattr(p, name) for p in h], [p.p for p in h], [p.n_unstable for p in h], "C0",
+                      "homogeneous")
     if result.branch_points:
-        axes.plot([b.f for b in result.branch_points], [b.p for b in result.branch_points], "o", color="C3", ms=5,
+        axes.plot([getattr(b, name) for b in result.branch_points], [b.p for b in result.branch_points], "o",
+                  color="C3", ms=5,
                   label="branch points of the homogeneous branch")
     secondary_labelled = False
     for colour, group in enumerate(mirror_groups(result), start=1):
         record = result.followed[group[0]].record
         label = _label(result, group)
         color = f"C{colour if colour < 3 else colour + 1}"  # C3 marks the homogeneous branch points
-        _stability_styled(axes, record["f"], record["p"], record["n_unstable"], color, label)
+        _stability_styled(axes, record[name], record["p"], record["n_unstable"], color, label)
         folds = [fold for fold in result.folds if fold.branch == group[0]]
         if folds:
-            axes.plot([fold.f for fold in folds], [fold.p for fold in folds], "^", color=color, mec="k", ms=7,
+            axes.plot([getattr(fold, name) for fold in folds], [fold.p for fold in folds], "^", color=color, mec="k", ms=7,
                       label=f"fold{'s' if len(folds) > 1 else ''} of {label.split(' (')[0]}")
         secondary = [c for c in record["stability_changes"] if c["kind"] != "fold"]
         if secondary:
-            axes.plot([c["f"] for c in secondary], [c["p"] for c in secondary], "o", mfc="none", color=color, ms=6,
+            axes.plot([c[name] for c in secondary], [c["p"] for c in secondary], "o", mfc="none", color=color, ms=6,
                       label=None if secondary_labelled else "branch points of switched branches")
             secondary_labelled = True
     if result.binodal and result.followed:
-        axes.axhline(result.binodal["P"], color="0.4", lw=0.8, ls=":", label=f"area rule P* = {result.binodal['P']:.6g}")
-    axes.set_xlabel(r"filling fraction $f$")
+        if name == "gamma":  # P* depends on Gamma: the bulk coexistence whose gas is at this f, a point
+            axes.plot([result.binodal["gamma"]], [result.binodal["P"]], "x", color="0.3", ms=8,
+                      label=f"area rule: gas at f, $\\Gamma$ = {result.binodal['gamma']:.6g}")
+        else:
+            axes.axhline(result.binodal["P"], color="0.4", lw=0.8, ls=":", label=f"area rule P* = {result.binodal['P']:.6g}")
+    axes.set_xlabel(label_x)
     axes.set_ylabel(r"pressure $p$")
     axes.set_title(_title(result, preset), fontsize=10)
     legend.set_axis_off()
@@ -149,19 +166,20 @@ def branch_diagram(result: BranchesResult, preset: str | None = None):
 
 
 def eigenvalues(result: BranchesResult, preset: str | None = None):
-    """The eigenvalues nearest zero against f along the homogeneous branch, its branch points as
-    vertical lines."""
+    """The eigenvalues nearest zero against the continued parameter along the homogeneous branch, its
+    branch points as vertical lines."""
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(6.4, 4.4), layout="constrained")
     axes = figure.subplots()
-    f = np.concatenate([[p.f] * len(p.eigenvalues) for p in result.homogeneous])
+    name, label_x, _ = _axis(result)
+    f = np.concatenate([[getattr(p, name)] * len(p.eigenvalues) for p in result.homogeneous])
     values = np.concatenate([p.eigenvalues for p in result.homogeneous])
     axes.plot(f, values, ".", color="C0", ms=3, label="eigenvalues nearest 0")
     axes.axhline(0.0, color="k", lw=0.6)
     for i, b in enumerate(result.branch_points):
-        axes.axvline(b.f, color="C3", lw=0.6, ls=":", label="branch points" if i == 0 else None)
-    axes.set_xlabel(r"filling fraction $f$")
+        axes.axvline(getattr(b, name), color="C3", lw=0.6, ls=":", label="branch points" if i == 0 else None)
+    axes.set_xlabel(label_x)
     axes.set_ylabel(r"growth rate $\lambda$")
     axes.set_title(f"spectrum along the homogeneous branch (> 0: unstable)\n{_title(result, preset)}", fontsize=9)
     axes.legend(fontsize=7)
@@ -195,7 +213,9 @@ def modes(result: BranchesResult, preset: str | None = None):
             else:
                 axes.tripcolor(x[:, 0], x[:, 1], values, shading="gouraud", cmap="RdBu_r")
                 axes.set_aspect("equal")
-            axes.set_title(f"{b.index}: f = {b.f:.6f}, {b.mode}, k = {b.k_modes[column]:.4g}", fontsize=8)
+            name, _, symbol = _axis(result)
+            axes.set_title(f"{b.index}: {symbol} = {getattr(b, name):.6f}, {b.mode}, k = {b.k_modes[column]:.4g}",
+                           fontsize=8)
     figure.suptitle(f"critical modes at the branch points\nof the homogeneous branch\n{_title(result, preset)}", fontsize=8)
     return figure
 
@@ -225,18 +245,18 @@ def profiles(result: BranchesResult, preset: str | None = None):
     for row, ((group, index), branch) in enumerate(zip(shown, branches)):
         title = _label(result, group) + (f"; shown: branch {index}" if len(group) > 1 else "")
         if line:
-            _profile_lines(grid[row], branch, title, result.binodal)
+            _profile_lines(grid[row], branch, title, result.binodal, _axis(result)[2])
         else:
-            _profile_maps(figure, grid[2 * row], grid[2 * row + 1], branch, title, mirrored)
+            _profile_maps(figure, grid[2 * row], grid[2 * row + 1], branch, title, mirrored, _axis(result)[2])
     figure.suptitle(f"phase-separated states along the switched branches; {_title(result, preset)}", fontsize=9)
     return figure
 
 
-def _profile_lines(pair, branch: SwitchedBranchResult, title: str, binodal: dict | None) -> None:
+def _profile_lines(pair, branch: SwitchedBranchResult, title: str, binodal: dict | None, symbol: str = "f") -> None:
     left, right = pair
     for i, (f, x, eps) in enumerate(branch.profiles):
         order = np.argsort(x[:, 0])
-        left.semilogy(x[order, 0], eps[order], color=f"C{i % 10}", lw=1, label=f"f = {f:.4f}")
+        left.semilogy(x[order, 0], eps[order], color=f"C{i % 10}", lw=1, label=f"{symbol} = {f:.4f}")
         right.plot(x[order, 0], 1.0 / (1.0 + eps[order]), color=f"C{i % 10}", lw=1)
     if binodal:
         right.axhline(binodal["f_gas"], color="0.4", lw=0.8, ls=":", label=f"area rule's gas f = {binodal['f_gas']:.4g}")
@@ -247,7 +267,8 @@ def _profile_lines(pair, branch: SwitchedBranchResult, title: str, binodal: dict
     left.legend(fontsize=6, ncol=2)
 
 
-def _profile_maps(figure, top, bottom, branch: SwitchedBranchResult, title: str, mirrored: bool) -> None:
+def _profile_maps(figure, top, bottom, branch: SwitchedBranchResult, title: str, mirrored: bool,
+                  symbol: str = "f") -> None:
     for column, (upper, lower) in enumerate(zip(top, bottom)):
         if column >= len(branch.profiles):
             upper.set_axis_off()
@@ -264,7 +285,7 @@ def _profile_maps(figure, top, bottom, branch: SwitchedBranchResult, title: str,
             image = axes.tripcolor(X, Y, values, shading="gouraud", cmap="viridis", vmin=limits[0], vmax=limits[1])
             figure.colorbar(image, ax=axes, label=label, shrink=0.8)
             axes.set_aspect("equal")
-            axes.set_title(f"f = {f:.4f}", fontsize=8)
+            axes.set_title(f"{symbol} = {f:.4f}", fontsize=8)
         if column == 0:
             upper.set_title("")
-            upper.set_title(f"{title}\nf = {f:.4f}", fontsize=7, loc="left")
+            upper.set_title(f"{title}\n{symbol} = {f:.4f}", fontsize=7, loc="left")
