@@ -8,6 +8,12 @@ below which no cluster exists in the box. That fold's curve is the finite-size b
 continued by the minimally augmented fold system (`bifurcation.fold_curve.fold_curve`). Both
 tend to the bulk curves (`forms.homogeneous.spinodal`, `forms.area_rule.binodal`) as L grows.
 
+In 2D the same two curves belong to the domain's first Neumann mode. On the rectangle
+[0, L] x [0, W] (W < L) it is the stripe cos(pi x/L), whose branch is the interval's cluster
+extruded along y: both curves equal the interval's of length L up to the discretisation (the
+stripe is also a solution of the 1D problem), which is what a run on the rectangle checks. On
+the half-disk it is cos(theta), a cluster at the curved wall.
+
 Both curves are started at one Gamma inside [gamma_min, gamma_max] and continued each way to
 the bounds; they are sampled on a grid of Gamma values, each located on the curve as an event
 (the regula falsi of `bifurcation.events.locate`, to 1e-10 in Gamma), so the box's curves and
@@ -81,7 +87,10 @@ class FiniteSizeDiagram:
 
     def as_json(self) -> dict:
         d = self.domain
-        return {"domain": {"dim": d.dim, "shape": d.shape, "length": d.length, "cells": d.cells, "degree": d.degree},
+        domain = {"dim": d.dim, "shape": d.shape, "length": d.length, "cells": d.cells, "degree": d.degree}
+        if d.shape == "rectangle":
+            domain["width"] = d.rect_width
+        return {"domain": domain,
                 "spinodal": self.spinodal, "binodal": self.binodal, "bulk": self.bulk, "codim2": self.codim2,
                 "stops": self.stops, "timing": self.timing}
 
@@ -165,12 +174,12 @@ def _bulk(params: ModelParameters, gamma) -> dict:
 
 
 def first_pitchfork(model: SpatialModel, start: float):
-    """The first branch point of the homogeneous branch of `model` on the interval, continued in f
-    from `start` (below the finite-size spinodal) to halfway to the second mode's branch point
-    (the dispersion relation's: nothing beyond is needed); returns the `BranchPoint`, its state
-    and kernel kept. Raises ConvergenceError unless it is the first mode's pitchfork (0 -> 1 unstable)."""
+    """The first branch point of the homogeneous branch of `model`, continued in f from `start`
+    (below the finite-size spinodal) to halfway to the second Neumann mode's branch point (the
+    dispersion relation's: nothing beyond is needed); returns the `BranchPoint`, its state and
+    kernel kept. Raises ConvergenceError unless it is the first mode's pitchfork (0 -> 1 unstable)."""
     params, gamma = model.params, model.problem.get_parameter("gamma")
-    first, second = (finite_size_spinodal(params, n * math.pi / model.domain.length, gamma) for n in (1, 2))
+    first, second = (finite_size_spinodal(params, k, gamma) for k, _, _ in model.domain.neumann_modes(2))
     stability = StabilitySolver(model.problem, ps.STABILITY)
     try:
         _, point = ps.first_branch_point(model, (start, 0.5 * (first + second)), stability)
@@ -184,17 +193,23 @@ def first_pitchfork(model: SpatialModel, start: float):
 
 def finite_size_diagram(params: ModelParameters, domain: Domain, settings: FiniteSizeSettings = FiniteSizeSettings(),
                         comm=None) -> FiniteSizeDiagram:
-    """Both curves on `domain` (1D: the interval) over the Gamma grid of `settings`; returns the diagram.
+    """Both curves on `domain` over the Gamma grid of `settings`; returns the diagram.
 
-    At the start Gamma: the homogeneous branch is continued in f from 0.005 below the bulk
+    The domain's first Neumann mode must be simple and its branch point a pitchfork: the interval
+    (cos(pi x/L), the cluster at a wall), the rectangle (the stripe cos(pi x/L): the interval's
+    cluster, extruded), the half- and quarter-disks (cos(theta), cos(2 theta)); not the whole disk,
+    whose first mode is double (InputError). At the start Gamma: the homogeneous branch is continued in f from 0.005 below the bulk
     spinodal to its first branch point (the unstable count 0 -> 1, a pitchfork), whose curve is
     then continued; the cluster branch switched there (sign +1: the cluster at x = 0; the other
     sign is its mirror image) is followed down to its first fold, whose curve is continued.
     Raises ConvergenceError if the first branch point is not a simple pitchfork of the first
     mode, or the switched branch has no fold (a supercritical pitchfork at the start Gamma).
     """
-    if domain.dim != 1:
-        raise InputError("the finite-size diagram is computed on the interval (--dim 1)")
+    k = domain.neumann_modes(2)
+    if k[0][1] != 1 or abs(k[1][0] - k[0][0]) <= 1e-9 * k[0][0]:
+        raise InputError(f"--domain {domain.shape}: its first Neumann mode ({k[0][2]}) is not simple, and a "
+                         "branch-point curve needs a simple one (a rectangle: --width other than --length; "
+                         "the disk: --domain half-disk)")
     grid, start_gamma = gamma_grid(settings)
     timing, clock = {}, time.perf_counter()
     bulk_start = float(spinodal(params, start_gamma).f[0])

@@ -14,7 +14,12 @@ against L at each sampled Gamma:
   W* = ell ln(b L/(a ell)), with f_fold - f_gas* ~ (a ell / L)(1 + ln(b L/(a ell))):
   L^-1 up to a logarithm. The fit is f_fold - f_gas* = (A + B ln L)/L, beside a plain power law.
 
-The second part is the cost of the whole diagram at L = 100 (both curves, 21 values of Gamma
+In 2D, the rectangle 30 x 18 (P2, 1 cell per diameter) against the interval of length 30: its
+first mode is the stripe cos(pi x/L), the interval's cluster extruded, so that both of its curves
+are the interval's up to the discretisation; and the half-disk of diameter 20 (P2 on curved cells,
+1 cell per diameter), whose cluster sits at the curved wall, beside the interval of length 20.
+
+The last part is the cost of the whole diagram at L = 100 (both curves, 21 values of Gamma
 from 0.7 to 1.1), with its split between the branch point, the two curves and the switching,
 wall-clock and process CPU (the machine may be shared).
 """
@@ -34,8 +39,31 @@ LENGTHS = (50.0, 100.0, 200.0, 400.0)
 CELLS_PER_DIAMETER = 4
 
 
+SHAPES_2D = (("rectangle", 30.0), ("half-disk", 20.0))  # with the length (side, diameter) of each
+
+
 def _domain(length: float) -> Domain:
     return Domain(1, "interval", length, None, round(CELLS_PER_DIAMETER * length), 2)
+
+
+def _two_d(params, points: int) -> list[dict]:
+    """The curves on each 2D domain of SHAPES_2D (P2, 1 cell per diameter) and on the interval of
+    its length, on `points` Gamma values from 0.85 to 0.95, with their differences and costs."""
+    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=points)
+    found = []
+    for shape, length in SHAPES_2D:
+        row = {"shape": shape, "length": length}
+        for name, domain in (("interval", _domain(length)), (shape, Domain(2, shape, length, None, round(length), 2))):
+            started = time.perf_counter()
+            diagram = finite_size_diagram(params, domain, settings)
+            row[name] = {"gamma": diagram.spinodal["gamma"], "spinodal": diagram.spinodal["f"],
+                         "binodal": diagram.binodal["f"], "codim2": diagram.codim2, "stops": diagram.stops,
+                         "seconds": time.perf_counter() - started}
+            print(f"{shape} part, {name} L = {length:g}: {row[name]['seconds']:.1f} s", flush=True)
+        for curve in ("spinodal", "binodal"):
+            row[f"{curve}_difference"] = (np.array(row[shape][curve]) - np.array(row["interval"][curve])).tolist()
+        found.append(row)
+    return found
 
 
 def compute(points: int = 5) -> dict:
@@ -65,8 +93,9 @@ def compute(points: int = 5) -> dict:
             fit["binodal_log_law"] = {"A": float(A), "B": float(B),
                                       "max_relative_misfit": float(np.max(np.abs((A + B * np.log(L)) / L / fold - 1)))}
         fits.append(fit)
+    two_d = _two_d(params, points)
     cost = _cost(params)
-    return {"lengths": list(LENGTHS), "rows": rows, "bulk": bulk, "fits": fits, "cost": cost}
+    return {"lengths": list(LENGTHS), "rows": rows, "bulk": bulk, "fits": fits, "two_d": two_d, "cost": cost}
 
 
 def _cost(params) -> dict:
@@ -90,6 +119,12 @@ def report(data: dict) -> None:
             law = fit["binodal_log_law"]
             print(f"  binodal: power-law fit L^{fit['binodal_exponent']:.3f}; (A + B ln L)/L with A = {law['A']:.4g}, "
                   f"B = {law['B']:.4g}, largest relative misfit {law['max_relative_misfit']:.2g}")
+    for row in data["two_d"]:
+        print(f"{row['shape']} (L = {row['length']:g}) minus the interval of its length, at Gamma "
+              + ", ".join(f"{g:.4g}" for g in row["interval"]["gamma"]))
+        for curve in ("spinodal", "binodal"):
+            print(f"  {curve}: " + ", ".join(f"{d:+.3e}" for d in row[f"{curve}_difference"])
+                  + f"  ({row[row['shape']]['seconds']:.1f} s on the {row['shape']})")
     cost = data["cost"]
     split = ", ".join(f"{key} {value:.2f}" for key, value in cost["split_s"].items())
     print(f"whole diagram, L = 100, P2, {cost['points']} Gamma values: {cost['wall_s']:.2f} s wall, "
@@ -104,8 +139,21 @@ def report(data: dict) -> None:
 def plot(data: dict):
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
-    left, right = fig.subplots(1, 2)
+    fig = Figure(figsize=(14.0, 4.4), layout="constrained")
+    diagram, left, right = fig.subplots(1, 3)
+    bulk = data["bulk"]
+    diagram.plot(bulk["gamma"], bulk["spinodal"], "k-", label="bulk spinodal")
+    diagram.plot(bulk["gamma"], bulk["binodal"], "k--", label="bulk binodal (area rule)")
+    for i, row in enumerate(data["rows"]):
+        diagram.plot(row["gamma"], row["spinodal"], "o-", color=f"C{i}", ms=3, lw=0.8, label=f"L = {row['length']:g}")
+        diagram.plot(row["gamma"], row["binodal"], "s--", color=f"C{i}", ms=3, lw=0.8)
+    for marker, row in zip("^v", data["two_d"]):
+        shape = row[row["shape"]]
+        diagram.plot(shape["gamma"], shape["binodal"], marker, color="k", mfc="none", ms=6,
+                     label=f"{row['shape']} L = {row['length']:g} (binodal)")
+    diagram.set(xlabel=r"$\Gamma$", ylabel=r"filling fraction $f$",
+                title="box spinodal (o) and binodal (s) against the bulk's")
+    diagram.legend(fontsize="x-small")
     L = np.array(data["lengths"])
     for i, fit in enumerate(data["fits"]):
         label = rf"$\Gamma = {fit['gamma']:.3g}$"

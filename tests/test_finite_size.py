@@ -162,3 +162,46 @@ def test_command_json(tmp_path):
     assert np.max(np.abs(np.array(data["spinodal"]["f"]) - reference)) < 1e-8
     assert np.all(np.array(data["binodal"]["f"]) > np.array(data["bulk"]["binodal"]))
     assert len(data["binodal"]["p"]) == 3 and data["codim2"] == []
+
+
+# -- 2D: the rectangle's stripe is the interval's cluster extruded ---------------------------
+STRIPE = FiniteSizeSettings(gamma_min=0.895, gamma_max=0.905, points=3, spinodal=False)
+
+
+def test_rectangle_stripe_fold_converges_to_the_intervals_at_the_elements_rate():
+    # The stripe state solves the 1D problem, so the rectangle's fold curve is the interval's of
+    # the same length; P1 on the rectangle 30 x 18 (crossed triangles) against P2 on the
+    # interval at 4 cells per diameter (an error ~1e-8): the difference falls like h^2.
+    reference = finite_size_diagram(PARAMS, Domain(1, "interval", 30.0, None, 120, 2), STRIPE).binodal["f"][1]
+    errors = [finite_size_diagram(PARAMS, Domain(2, "rectangle", 30.0, None, n, 1), STRIPE).binodal["f"][1] - reference
+              for n in (15, 30)]
+    rate = math.log2(errors[0] / errors[1])
+    assert abs(rate - 2.0) < 0.15, errors
+
+
+def test_command_on_a_small_rectangle(tmp_path):
+    import json
+
+    run = _granular_bif("finite-size-diagram", "--dim", "2", "--length", "30", "--cells", "15", "--degree", "1",
+                        "--gamma-min", "0.895", "--gamma-max", "0.905", "--points", "3", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    assert "rectangle 30 x 18" in run.stdout
+    data = json.loads((tmp_path / "finite-size-diagram.json").read_text())
+    assert data["domain"] == {"dim": 2, "shape": "rectangle", "length": 30.0, "width": 18.0, "cells": 15, "degree": 1}
+    gamma = np.array(data["spinodal"]["gamma"])
+    assert np.max(np.abs(gamma - [0.895, 0.9, 0.905])) < 1e-9
+    # P1 at 2 diameters per cell: the stripe mode's k^2 is pi^2/L^2 to (k h)^2/12 ~ 4e-3 of itself,
+    # which moves the branch point by that fraction of its distance to the bulk spinodal
+    bulk = np.array(data["bulk"]["spinodal"])
+    analytic = np.array([finite_size_spinodal(PARAMS, math.pi / 30.0, g) for g in gamma])
+    assert np.all(np.abs(np.array(data["spinodal"]["f"]) - analytic) < 5e-3 * (analytic - bulk))
+    binodal = np.array(data["binodal"]["f"])
+    assert np.all(binodal > np.array(data["bulk"]["binodal"])) and np.all(binodal < bulk)
+
+
+@pytest.mark.parametrize("args", [["--domain", "disk"], ["--length", "20", "--width", "20"]])
+def test_command_refuses_a_double_first_mode_in_one_line(args):
+    # the whole disk's cos(theta) and sin(theta), a square's (1, 0) and (0, 1): no simple kernel to continue
+    run = _granular_bif("finite-size-diagram", "--dim", "2", *args)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and "--domain" in lines[0], run.stderr

@@ -12,15 +12,19 @@ from bifurcation.errors import InputError
 from forms.branches import PARAMETERS, SOLVERS, STREAM, SYMBOLS, BranchesSettings, branches, describe, to_json
 from forms.commands.granular import add_model_options, model_from_args
 
-__all__ = ["COMMANDS"]
+__all__ = ["COMMANDS", "add_domain_arguments", "domain_from_args"]
 
 DEFAULTS = BranchesSettings()
 
 
-def _arguments(parser: argparse.ArgumentParser) -> None:
+def add_domain_arguments(parser: argparse.ArgumentParser, shapes=("rectangle", "disk", "half-disk", "quarter-disk"),
+                         degree: int = 1) -> None:
+    """--dim, --domain (one of `shapes`), --length, --width, --cells and --degree (default `degree`),
+    read back by `domain_from_args`."""
     group = parser.add_argument_group("domain and discretisation")
-    group.add_argument("--dim", type=int, choices=(1, 2), default=1, help="1: an interval; 2: a rectangle or a disk (default 1)")
-    group.add_argument("--domain", choices=("rectangle", "disk", "half-disk", "quarter-disk"), default="rectangle",
+    group.add_argument("--dim", type=int, choices=(1, 2), default=1,
+                       help="1: an interval; 2: the domain of --domain (default 1)")
+    group.add_argument("--domain", choices=shapes, default="rectangle",
                        help="the 2D domain (default rectangle; ignored in 1D). half-disk: the disk's states "
                             "symmetric about a diameter, where a cluster at the wall is one state rather than a "
                             "circle of rotated copies")
@@ -30,7 +34,11 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="the rectangle's other side (default 0.6 L, so that its first modes are simple)")
     group.add_argument("--cells", type=count(1), metavar="N",
                        help="cells along the length (the disk: cell size L/N; default 4 per diameter in 1D, 2 in 2D)")
-    group.add_argument("--degree", type=int, choices=(1, 2), default=1, help="Lagrange degree (default 1)")
+    group.add_argument("--degree", type=int, choices=(1, 2), default=degree, help=f"Lagrange degree (default {degree})")
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    add_domain_arguments(parser)
     group = parser.add_argument_group("continuation")
     group.add_argument("--param", choices=PARAMETERS, default=DEFAULTS.param,
                        help="continuation parameter: the filling fraction f (at --gamma) or Gamma (at --f) "
@@ -86,7 +94,8 @@ def _indices(text: str):
     return sorted(set(values))
 
 
-def _domain(args):
+def domain_from_args(args):
+    """The `forms.spatial.Domain` of the options of `add_domain_arguments`."""
     from forms.spatial import Domain
 
     dim = args.dim
@@ -110,7 +119,7 @@ def _settings(args: argparse.Namespace) -> BranchesSettings:
 def _run(args: argparse.Namespace) -> Report:
     params = model_from_args(args)
     settings = _settings(args)
-    domain = _domain(args)
+    domain = domain_from_args(args)
     out, checkpoint = for_command(args.out, args.resume, command_signature(args))
     args.out = out
     result = branches(params, domain, settings, out=out, checkpoint=checkpoint)

@@ -1,5 +1,6 @@
-"""The `finite-size-diagram` subcommand: the finite-size spinodal and binodal of the interval in
-(Gamma, f), by two-parameter continuation on the mesh. Options and output only: the run is
+"""The `finite-size-diagram` subcommand: the finite-size spinodal and binodal of the interval (or of
+a 2D domain: the rectangle's stripe, the half-disk's cluster at the wall) in (Gamma, f), by
+two-parameter continuation on the mesh. Options and output only: the run is
 `forms.finite_size.finite_size_diagram`."""
 from __future__ import annotations
 
@@ -7,17 +8,18 @@ import argparse
 
 from bifurcation.cli import Command, Report, count, number
 from bifurcation.errors import InputError
+from forms.branches import describe
+from forms.commands.branches import add_domain_arguments, domain_from_args
 from forms.commands.granular import add_model_options, model_from_args
 
 __all__ = ["COMMANDS"]
 
+# the 2D domains whose first Neumann mode is simple (the whole disk's is double)
+SHAPES = ("rectangle", "half-disk", "quarter-disk")
+
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("domain and discretisation")
-    group.add_argument("--length", type=number("0 < L <= 1e7"), default=100.0, metavar="L",
-                       help="interval length in particle diameters (default 100)")
-    group.add_argument("--cells", type=count(1), metavar="N", help="cells along the length (default 4 per diameter)")
-    group.add_argument("--degree", type=int, choices=(1, 2), default=2, help="Lagrange degree (default 2)")
+    add_domain_arguments(parser, SHAPES, degree=2)
     group = parser.add_argument_group("the Gamma range")
     group.add_argument("--gamma-min", type=number("gamma1 < gamma-min < gamma-max"), default=0.7, metavar="G",
                        help="smallest Gamma (default 0.7)")
@@ -30,7 +32,6 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> Report:
     from forms.finite_size import FiniteSizeSettings, finite_size_diagram
-    from forms.spatial import Domain
 
     params = model_from_args(args)
     if not args.gamma_min > params.gamma1:
@@ -38,8 +39,7 @@ def _run(args: argparse.Namespace) -> Report:
     if not args.gamma_max > args.gamma_min:
         raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma-min = "
                          f"{args.gamma_min!r}")
-    cells = args.cells if args.cells is not None else max(1, round(4 * args.length))
-    domain = Domain(1, "interval", float(args.length), None, int(cells), args.degree)
+    domain = domain_from_args(args)
     settings = FiniteSizeSettings(gamma_min=args.gamma_min, gamma_max=args.gamma_max, points=args.points)
     diagram = finite_size_diagram(params, domain, settings)
     data = {**diagram.as_json(), "preset": args.preset, "params": params.as_dict()}
@@ -50,7 +50,7 @@ def _run(args: argparse.Namespace) -> Report:
 
 def _summary(diagram) -> str:
     d = diagram.domain
-    lines = [f"finite-size diagram on the interval of length {d.length:g} ({d.cells} cells, P{d.degree}), "
+    lines = [f"finite-size diagram on the {describe(d)} ({d.cells} cells, P{d.degree}), "
              f"Gamma from {diagram.gamma[0]:g} to {diagram.gamma[-1]:g}: {diagram.timing['total_s']:.2f} s"]
     lines.append("   Gamma        spinodal f (box)   bulk            binodal f (box)    bulk")
     s, b, bulk = diagram.spinodal, diagram.binodal, diagram.bulk
@@ -70,5 +70,5 @@ def _summary(diagram) -> str:
     return "\n".join(lines)
 
 
-COMMANDS = [Command("finite-size-diagram", "finite-size spinodal and binodal of the interval in (Gamma, f), from the PDE",
+COMMANDS = [Command("finite-size-diagram", "finite-size spinodal and binodal of a box in (Gamma, f), from the PDE",
                     _arguments, _run, files=("finite-size-diagram.png",))]
