@@ -5,9 +5,11 @@ A test function maps (system, state, tangent) to a float. The built-in ones:
 * `Fold()`: the parameter component of the unit tangent, zero at a fold (limit point);
 * `Extremum(g)`: dg/ds along the branch, zero at an extremum of the functional g;
 * `SensitivityZero(g, q)`: dg/dq at fixed continued parameter, zero where g is stationary in
-  another parameter q (e.g. the spinodal dp/df = 0 on a branch continued in Gamma).
+  another parameter q (e.g. the spinodal dp/df = 0 on a branch continued in Gamma);
+* `Crossing(c)`: the continued parameter minus c, located by one corrector solve with the
+  parameter fixed at c (sampling a branch or a curve on a grid of parameter values).
 
-A sign change between two accepted points is located on the arclength s from the first point
+Any other sign change between two accepted points is located on the arclength s from the first point
 (the same pseudo-arclength corrector, with the first point's tangent) by the Illinois variant of
 regula falsi, until the parameter changes by less than `tolerance` between iterates and the
 arclength by less than sqrt(tolerance): at a fold p(s) - p* ~ (s - s*)^2, so both criteria
@@ -25,7 +27,7 @@ import numpy as np
 from bifurcation.errors import ConvergenceError
 from bifurcation.newton import LinearSystem, State, correct
 
-__all__ = ["TestFunction", "Fold", "Extremum", "SensitivityZero", "Event", "functional_value",
+__all__ = ["TestFunction", "Crossing", "Fold", "Extremum", "SensitivityZero", "Event", "functional_value",
            "functional_derivative", "tangent", "locate"]
 
 log = logging.getLogger(__name__)
@@ -67,12 +69,21 @@ class TestFunction:
     """kind names the event; evaluate(system, state, tangent) -> float; a sign change between two
     points counts only if both values exceed `noise` times the largest |value| seen on the branch
     (a test function that decays into round-off, e.g. a fold curve running into a singular limit,
-    would otherwise change sign at random)."""
+    would otherwise change sign at random). `crossing`: set where the test is the continued
+    parameter minus this value (`Crossing`), which `locate` then solves for directly."""
 
     kind: str
     evaluate: Callable[[LinearSystem, State, State], float] = field(compare=False)
     name: str = ""
     noise: float = 0.0
+    crossing: float | None = None
+
+
+def Crossing(value: float, kind: str = "crossing") -> TestFunction:
+    """The continued parameter passing `value`: located by one corrector solve with the parameter
+    fixed there (the Newton system's last row picks the parameter), where regula falsi on the
+    arclength would take three or more."""
+    return TestFunction(kind, lambda system, state, t: state.p - value, f"parameter - {value!r}", crossing=value)
 
 
 def Fold(kind: str = "fold") -> TestFunction:
@@ -114,6 +125,8 @@ def locate(system: LinearSystem, start: State, start_tangent: State, step: float
            newton: dict | None = None) -> tuple[State, State, int]:
     """Zero of the test function on the arclength s in (0, step) from `start`; returns (state, tangent, solves)."""
     newton = newton or {}
+    if test.crossing is not None:
+        return _crossing(system, start, start_tangent, step, test, f_start, f_end, newton)
     base = system.dot(start_tangent, start)
 
     def at(s):
@@ -151,3 +164,18 @@ def locate(system: LinearSystem, start: State, start_tangent: State, step: float
             fa *= 0.5  # Illinois: halve the value at the end that stays
     raise ConvergenceError(f"event location ({test.kind}) did not converge in {max_iterations} iterations near "
                            f"{system.parameter} = {best[0].p:.12g}")
+
+
+def _crossing(system, start: State, start_tangent: State, step: float, test: TestFunction, f_start: float,
+              f_end: float, newton: dict) -> tuple[State, State, int]:
+    """The point where the continued parameter equals test.crossing: Newton with that parameter
+    fixed, from the secant guess on the arclength; returns (state, tangent, 1)."""
+    guess = start.copy().axpy(step * f_start / (f_start - f_end), start_tangent)
+    row = system.zero_state()
+    row.p = 1.0
+    result = correct(system, guess, row, test.crossing, **newton)
+    guess.destroy()
+    row.destroy()
+    if not result.converged:
+        raise ConvergenceError(f"event location ({test.kind}) at {system.parameter} = {test.crossing!r}: {result.reason}")
+    return result.state, tangent(system, start_tangent), 1

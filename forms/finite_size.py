@@ -11,13 +11,13 @@ tend to the bulk curves (`forms.homogeneous.spinodal`, `forms.area_rule.binodal`
 In 2D the same two curves belong to the domain's first Neumann mode. On the rectangle
 [0, L] x [0, W] (W < L) it is the stripe cos(pi x/L), whose branch is the interval's cluster
 extruded along y: both curves equal the interval's of length L up to the discretisation (the
-stripe is also a solution of the 1D problem), which is what a run on the rectangle checks. On
+stripe is also a solution of the 1D problem). On
 the half-disk it is cos(theta), a cluster at the curved wall.
 
 Both curves are started at one Gamma inside [gamma_min, gamma_max] and continued each way to
 the bounds; they are sampled on a grid of Gamma values, each located on the curve as an event
-(the regula falsi of `bifurcation.events.locate`, to 1e-10 in Gamma), so the box's curves and
-the bulk's share their abscissae. Codimension-2 points: on the branch-point curve, where the
+(`bifurcation.events.Crossing`: one corrector solve of the curve's system at that Gamma), so the
+box's curves and the bulk's share their abscissae. Codimension-2 points: on the branch-point curve, where the
 pitchfork's cubic coefficient vanishes (`DegeneratePitchfork`: it turns from sub- to
 supercritical, and the fold curve of the cluster branch ends there); on the fold curve, cusps
 (`Cusp`) and turns in Gamma (`Fold("turn")`: where it meets the branch-point curve at a degenerate
@@ -36,7 +36,7 @@ import numpy as np
 from bifurcation.continuation import ContinuationSettings
 from bifurcation.eigen import StabilitySolver
 from bifurcation.errors import ConvergenceError, InputError
-from bifurcation.events import Fold, TestFunction
+from bifurcation.events import Crossing, Fold
 from bifurcation.fold_curve import Cusp, DegeneratePitchfork, branch_point_curve, fold_curve
 from bifurcation.switching import switch
 from forms import phase_separated as ps
@@ -103,8 +103,6 @@ def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:
     return grid, 0.5 * (grid[middle] + grid[middle + 1])
 
 
-def _crossing(value: float) -> TestFunction:
-    return TestFunction("gamma", lambda system, state, t: state.p - value, f"gamma - {value!r}")
 
 
 def _sample(curves, grid: np.ndarray) -> dict:
@@ -163,14 +161,18 @@ def _both_ways(run, start_gamma: float, settings: FiniteSizeSettings, problem, n
 
 
 def _bulk(params: ModelParameters, gamma) -> dict:
-    def safe(compute):
+    """The 0D curves on the grid: one vectorised call each (NaN where a curve has no point, e.g. beyond
+    the critical point), value by value only if the vectorised call refuses some Gamma of the grid."""
+    def safe(compute, g):
         try:
-            return float(compute())
+            return np.asarray(compute(g), dtype=float)
         except (InputError, ConvergenceError):
-            return math.nan
-    return {"gamma": [float(g) for g in gamma],
-            "spinodal": [safe(lambda: spinodal(params, g).f[0]) for g in gamma],
-            "binodal": [safe(lambda: binodal(params, g).f_gas[0]) for g in gamma]}
+            if np.ndim(g) == 0:
+                return np.asarray(math.nan)
+            return np.array([np.ravel(safe(compute, value))[0] for value in g])
+    gamma = np.asarray(gamma, dtype=float)
+    curves = {"spinodal": lambda g: spinodal(params, g).f, "binodal": lambda g: binodal(params, g).f_gas}
+    return {"gamma": gamma.tolist(), **{name: np.ravel(safe(compute, gamma)).tolist() for name, compute in curves.items()}}
 
 
 def first_pitchfork(model: SpatialModel, start: float):
@@ -220,9 +222,11 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
     problem = model.problem
     point = first_pitchfork(model, start)
     timing["branch_point_s"] = time.perf_counter() - clock
-    crossings = [_crossing(g) for g in grid]
+    crossings = [Crossing(float(g), "gamma") for g in grid]
     counts = {}
+    clock = time.perf_counter()
     result = FiniteSizeDiagram(domain, grid, {}, {}, _bulk(params, grid), timing=timing, counts=counts)
+    timing["bulk_s"] = time.perf_counter() - clock
 
     def curve(name: str, run, kinds: tuple[str, ...]) -> dict:
         """The curve `name` both ways from the start, sampled on the grid; its counts, codim-2 points, time."""

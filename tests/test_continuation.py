@@ -113,3 +113,23 @@ def test_petsc_options_under_the_prefix_replace_the_default_solver():
     direct = continuation(bratu_problem(50, lam=1.0), "lambda", (0.5, 4.0), ContinuationSettings(step=0.2),
                           events=[Fold()]).events[0].value
     assert abs(iterative - direct) < 1e-9
+
+
+def test_crossing_event_is_the_regula_falsi_point_at_that_value_in_one_solve():
+    # Crossing(c) solves for the point at lambda = c with the parameter fixed; the same test
+    # function without `crossing` is located by regula falsi on the arclength: the same point
+    from dataclasses import replace
+
+    from bifurcation.events import Crossing
+
+    values = (1.0, 2.5)
+    direct = [Crossing(c, f"at_{c}") for c in values]
+    falsi = [replace(test, kind=f"falsi_{c}", crossing=None) for test, c in zip(direct, values)]
+    problem = bratu_problem(16)
+    branch = continuation(problem, "lambda", (0.0, 3.0), ContinuationSettings(step=0.3, max_step=0.3),
+                          events=[*direct, *falsi])
+    for c in values:
+        (one,), (other,) = branch.events_of(f"at_{c}"), branch.events_of(f"falsi_{c}")
+        assert abs(one.value - c) < 1e-14 and one.iterations == 1 and other.iterations >= 2
+        assert abs(one.record["functionals"]["u_mean"] - other.record["functionals"]["u_mean"]) < 1e-9
+        assert abs(other.value - c) < 1e-10
