@@ -25,14 +25,13 @@ wall-clock and process CPU (the machine may be shared).
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from forms.finite_size import FiniteSizeSettings, finite_size_diagram
 from forms.parameters import preset
-from forms.spatial import Domain
+from forms.spatial import Domain, finite_size_spinodal
 from studies._common import run_study
 
 LENGTHS = (50.0, 100.0, 200.0, 400.0)
@@ -62,6 +61,10 @@ def _two_d(params, points: int) -> list[dict]:
             print(f"{shape} part, {name} L = {length:g}: {row[name]['seconds']:.1f} s", flush=True)
         for curve in ("spinodal", "binodal"):
             row[f"{curve}_difference"] = (np.array(row[shape][curve]) - np.array(row["interval"][curve])).tolist()
+        # the 2D spinodal against the dispersion relation at the domain's own first mode
+        k = Domain(2, shape, length, None, round(length), 2).neumann_modes(1)[0][0]
+        row["spinodal_minus_dispersion"] = [f - finite_size_spinodal(params, k, g)
+                                            for g, f in zip(row[shape]["gamma"], row[shape]["spinodal"])]
         found.append(row)
     return found
 
@@ -125,6 +128,8 @@ def report(data: dict) -> None:
         for curve in ("spinodal", "binodal"):
             print(f"  {curve}: " + ", ".join(f"{d:+.3e}" for d in row[f"{curve}_difference"])
                   + f"  ({row[row['shape']]['seconds']:.1f} s on the {row['shape']})")
+        print(f"  {row['shape']} spinodal minus the dispersion relation at its first mode: "
+              + ", ".join(f"{d:+.2e}" for d in row["spinodal_minus_dispersion"]))
     cost = data["cost"]
     split = ", ".join(f"{key} {value:.2f}" for key, value in cost["split_s"].items())
     print(f"whole diagram, L = 100, P2, {cost['points']} Gamma values: {cost['wall_s']:.2f} s wall, "
