@@ -205,3 +205,17 @@ def test_command_refuses_a_double_first_mode_in_one_line(args):
     run = _granular_bif("finite-size-diagram", "--dim", "2", *args)
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1 and "--domain" in lines[0], run.stderr
+
+
+def test_half_disk_branch_point_curve_is_the_dispersion_relations_at_its_first_mode():
+    # the half-disk's first Neumann mode is cos(theta) J_1(k r), k = j'_11/a; P2 on curved cells
+    # of size 1 (diameter 20) puts its k^2 within ~1e-5 of itself, well inside the tolerance
+    from scipy.special import jnp_zeros
+
+    domain = Domain(2, "half-disk", 20.0, None, 20, 2)
+    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3, binodal=False)
+    diagram = finite_size_diagram(PARAMS, domain, settings)
+    k = jnp_zeros(1, 1)[0] / 10.0
+    reference = [finite_size_spinodal(PARAMS, k, g) for g in diagram.spinodal["gamma"]]
+    assert np.max(np.abs(np.array(diagram.spinodal["f"]) - reference)) < 1e-6
+    assert not diagram.stops
