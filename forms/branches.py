@@ -290,7 +290,10 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
              describe(domain), domain.cells, domain.degree, problem.size() + 1, comm.size, symbol, start, stop,
              "" if name == "f" else f" at f = {settings.f:g}")
     resolution = _resolution(params, domain, settings)
-    solver = StabilitySolver(problem, StabilitySettings(nev=settings.nev))
+    solves = linear_solver(settings, domain, comm)
+    log.info("bordered solves: %s", solves.strategy)
+    eigen_solves = linear_solver(settings, domain, comm, eigen=True)
+    solver = StabilitySolver(problem, StabilitySettings(nev=settings.nev, linear_solver=eigen_solves))
     # the parameter is the time of the homogeneous series where it increases along the run; else the arclength
     clock = name if settings.direction > 0 else "arclength"
     fields = {}
@@ -313,8 +316,6 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
         if on_point is not None:
             on_point(point)
 
-    solves = linear_solver(settings, domain, comm)
-    log.info("bordered solves: %s", solves.strategy)
     continuation_settings = ContinuationSettings(step=min(settings.step, 0.02), max_step=settings.step,
                                                  max_steps=settings.max_steps, direction=settings.direction,
                                                  linear_solver=solves)
@@ -333,7 +334,8 @@ def branches(params: ModelParameters, domain: Domain, settings: BranchesSettings
         series.close()
     solver.destroy()
     switched_started = time.perf_counter()
-    switched, folds = _switched_branches(settings, model, branch, points, out, fields, checkpoint, solves)
+    switched, folds = _switched_branches(settings, model, branch, points, out, fields, checkpoint, solves,
+                                         eigen_solves)
     switched_seconds = time.perf_counter() - switched_started
     for bp in branch.branch_points:
         bp.destroy()
@@ -485,7 +487,8 @@ def _chosen(settings: BranchesSettings, model, points: list[HomogeneousBranchPoi
 
 
 def _switched_branches(settings: BranchesSettings, model, branch, points: list[HomogeneousBranchPoint], out,
-                       fields: dict, checkpoint=None, solves=None) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
+                       fields: dict, checkpoint=None, solves=None,
+                       eigen_solves=None) -> tuple[list[SwitchedBranchResult], list[SwitchedFold]]:
     """Switch at the chosen branch points and follow every new branch; their results and their folds.
     With the homogeneous branch's `checkpoint`, each switched branch checkpoints below it (and
     resumes from there)."""
@@ -493,9 +496,10 @@ def _switched_branches(settings: BranchesSettings, model, branch, points: list[H
         return [], []
     from dataclasses import replace
 
-    from forms.phase_separated import CONTINUATION, follow
+    from forms.phase_separated import CONTINUATION, STABILITY, follow
 
     continued = CONTINUATION if solves is None else replace(CONTINUATION, linear_solver=solves)
+    stability = STABILITY if eigen_solves is None else replace(STABILITY, linear_solver=eigen_solves)
 
     results, folds = [], []
     for at in _chosen(settings, model, points):
@@ -518,7 +522,7 @@ def _switched_branches(settings: BranchesSettings, model, branch, points: list[H
             checkpoints = None if checkpoint is None else (
                 lambda direction, sign, at=at: checkpoint.child(f"switched_{at}_{direction}_{'plus' if sign > 0 else 'minus'}"))
             followed = follow(model, point, (low, high), continued, keep_states=True, stream=stream,
-                              checkpoints=checkpoints)
+                              checkpoints=checkpoints, stability_settings=stability)
         except ConvergenceError as error:
             # the homogeneous branch and its branch points stand; the failure is reported, not hidden
             log.warning("switching failed: %s", error)
@@ -617,12 +621,18 @@ def _profiles(model, phase, out, index: int, param: str = "f") -> tuple[list, st
 CELLS_PER_WAVELENGTH = 10  # fewer, and P1's k^2 of a mode is off by more than 3 % ((k h)^2/12)
 
 
-def linear_solver(settings: BranchesSettings, domain: Domain, comm=None):
-    """The `bifurcation.linear_solvers.LinearSolverSettings` that settings.solver names on `domain`."""
+def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: bool = False):
+    """The `bifurcation.linear_solvers.LinearSolverSettings` that settings.solver names on `domain`
+    for the corrector, or with `eigen` for the eigen-analysis's shift-and-invert. That one is
+    iterative only where a factorisation cannot fit in memory, whatever --solver says: shift-and-
+    invert applies its inverse some 40 times per point, where a factorisation pays once (a 1D run,
+    L = 50, 200 cells, f from 0.78 to 0.86 with its switched branches, beside the iterative
+    corrector: 18 s with a direct eigen-analysis, 207 s with an iterative one at a higher load,
+    the same branch points, folds and counts)."""
     from bifurcation.linear_solvers import LinearSolverSettings
     from bifurcation.resources import memory_on_this_node
 
-    choice = settings.solver
+    choice = "auto" if eigen else settings.solver
     if choice == "auto":
         need, have = memory_on_this_node(domain.estimated_unknowns(), domain.nonzeros_per_row, comm)
         choice = "iterative" if have is not None and need > have else "direct"

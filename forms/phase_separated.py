@@ -119,9 +119,11 @@ def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stabili
 def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97),
            settings: ContinuationSettings = CONTINUATION, switch_settings: SwitchSettings = SWITCH,
            stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None,
-           directions=None, checkpoints=None) -> list[PhaseSeparatedBranch]:
+           directions=None, checkpoints=None, stability_settings: StabilitySettings = STABILITY
+           ) -> list[PhaseSeparatedBranch]:
     """Switch at `point` and continue every new branch in f within `bounds`, with its folds, and with
-    stability: a given solver, True for a `ConfirmedStability` made here, False for none.
+    stability: a given solver, True for a `ConfirmedStability` made here (with `stability_settings`),
+    False for none.
     `directions`: which kernel directions (`bifurcation.switching.kernel_directions`; default all).
     `checkpoints(direction, sign)`: each branch's checkpoint, as for `bifurcation.switching.switch`.
 
@@ -137,7 +139,7 @@ def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97)
     for index in range(count) if directions is None else directions:
         for sign in switch_settings.signs:
             own = stability is True
-            solver = ConfirmedStability(model.problem, STABILITY) if own else (stability or None)
+            solver = ConfirmedStability(model.problem, stability_settings) if own else (stability or None)
             kept: list[State] = []
             on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
             one = replace(switch_settings, signs=(sign,))
