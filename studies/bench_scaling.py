@@ -1,8 +1,8 @@
 """Benchmark: cost against size in 2D, direct against iterative, with fitted exponents.
 
 The granular system (fig3, Gamma = 0.9) on P1 rectangles (width 0.6 length, 4 cells per
-particle diameter along the length) at the homogeneous gas state f = 0.6, for a range of field
-sizes N. At each size and for each strategy of the solver seam (`direct`: MUMPS on the whole
+particle diameter along the length) at the homogeneous gas state f = 0.6, its field perturbed by
+1e-3 (`_perturb`), for a range of field sizes N. At each size and for each strategy of the solver seam (`direct`: MUMPS on the whole
 bordered matrix; `bordering`: GMRES + hypre BoomerAMG on J inside block elimination; `krylov`:
 FGMRES on the whole bordered matrix, BoomerAMG on J's block of a Schur field split):
 
@@ -100,9 +100,21 @@ def _floor(system: LinearSystem):
     return floor, iterations, ksp
 
 
+def _perturb(model, domain: Domain) -> None:
+    """The homogeneous state plus 1e-3 cos(pi x/L) cos(pi y/W) in u: a Newton iteration's right-hand
+    side is then a residual of that size, as in a corrector's first iterations. At the converged
+    state it would be round-off, which no Krylov solve can reduce by its relative tolerance (GMRES
+    then stalls for ~100 iterations at its round-off floor)."""
+    u = model.problem.u
+    u.interpolate(lambda x: float(u.x.array[0]) + 1e-3 * np.cos(np.pi * x[0] / domain.length)
+                  * np.cos(np.pi * x[1] / domain.rect_width))
+    u.x.scatter_forward()
+
+
 def measure(unknowns: float, repeats: int) -> dict:
     domain = rectangle(unknowns)
     model = spatial_model(preset("fig3"), domain, FILLING, GAMMA)
+    _perturb(model, domain)
     entry = {"unknowns": model.problem.size(), "length": domain.length, "cells": domain.cells}
     for strategy in STRATEGIES:
         settings = LinearSolverSettings(strategy)
