@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from petsc4py import PETSc
 
 from bifurcation.newton import LinearSystem
 from forms import half_disk_states as hd
@@ -75,7 +76,7 @@ def test_each_state_has_its_clusters(states):
     assert np.all(covered > 0)
 
 
-def test_two_clusters_that_exchange_mass_are_never_reported_stable(states):
+def test_states_with_an_odd_unstable_mode_are_never_reported_stable(states):
     pair = states["wall pair"]
     record = pair.stability
     # the larger cluster grows at the smaller one's expense through the gas: at least one unstable
@@ -84,8 +85,23 @@ def test_two_clusters_that_exchange_mass_are_never_reported_stable(states):
     # that exchange is odd in x (one cluster gains what the other loses): the quarter-disk, which
     # holds only states even in x, lacks it, so the half-disk has more unstable modes than the quarter
     assert pair.reduced is not None and record["n_unstable"] > pair.reduced["n_unstable"]
+    # a centred cluster (or the ring's gas bubble) can slide along the diameter towards the arc, as
+    # the centred cluster of a 1D box slides towards a wall (its Morse index 1): a mode odd in x again
+    for kind in ("centre", "ring"):
+        state = states[kind]
+        assert state.stability["n_unstable"] + state.stability["marginal"] > state.reduced["n_unstable"], kind
     for state in states.values():
         assert math.isfinite(state.stability["floor"]) and 0 < state.stability["floor"] < 1e-6
+
+
+def test_the_half_disks_spectrum_holds_the_quarter_disks(states):
+    # The quarter-disk's eigenmodes, mirrored, are the half-disk's modes even in x: each eigenvalue
+    # computed on the quarter-disk is one of the half-disk's, to the difference of the two meshes'
+    # errors (measured at most 2e-4 relative), while the half-disk has the odd ones besides
+    for kind, state in states.items():
+        half = np.array(state.stability["eigenvalues_re"])
+        for value in state.reduced["eigenvalues_re"][:3]:
+            assert np.min(np.abs(half - value)) < 1e-2 * abs(value), (kind, value, half)
 
 
 def _fronts(state) -> int:
@@ -137,7 +153,7 @@ def test_the_unfolded_centred_cluster_is_the_half_disks_own(states):
         assert ps.coexistence(model)["p"] == pytest.approx(unfolded.p, rel=1e-9)
         difference = direct.u.copy()
         difference.axpy(-1.0, unfolded.state.u)
-        assert difference.norm(difference.NormType.NORM_INFINITY) < 1e-3 * unfolded.change
+        assert difference.norm(PETSc.NormType.NORM_INFINITY) < 1e-3 * unfolded.change
         difference.destroy()
     finally:
         direct.destroy()
