@@ -55,8 +55,10 @@ from petsc4py import PETSc
 
 from bifurcation.continuation import ContinuationSettings, continuation
 from bifurcation.eigen import StabilitySolver
+from bifurcation.events import Fold
 from bifurcation.errors import ConvergenceError, InputError
 from bifurcation.newton import State, load_field
+from bifurcation.switching import ConfirmedStability
 from forms import phase_separated as ps
 from forms.homogeneous import spinodal
 from forms.parameters import ModelParameters
@@ -65,7 +67,7 @@ from forms.round_cluster import FlatFront, flat_front
 from forms.spatial import Domain, SpatialModel, finite_size_spinodal, mode_wavenumber, spatial_model
 
 __all__ = ["HalfDiskState", "UNFOLD_NEWTON", "gathered_field", "images", "unfold", "unfolded", "clusters",
-           "count_clusters", "stability_record", "analyse", "switched_state", "quarter_disk_states", "half_disk_states", "stripes"]
+           "count_clusters", "stability_record", "analyse", "follow_on", "switched_state", "quarter_disk_states", "half_disk_states", "stripes"]
 
 log = logging.getLogger(__name__)
 
@@ -262,6 +264,34 @@ def analyse(model: SpatialModel, kind: str, state: State, change: float, seconds
     seconds = {**seconds, "stability": time.perf_counter() - started}
     return HalfDiskState(kind, model, state, float(state.p), ps.coexistence(model)["p"], count_clusters(model, state.u),
                          change, record, seconds, reduced)
+
+
+def follow_on(state: HalfDiskState, bounds: tuple[float, float] = (0.6, 0.97), max_steps: int = 10,
+              direction: int = 1) -> list[dict]:
+    """A short continuation in f on the full domain from the unfolded state (`direction` +1 towards
+    larger f), at most max_steps points within `bounds`, with the stability count at every point
+    (`bifurcation.switching.ConfirmedStability`) and folds located: returns
+    `forms.phase_separated.rows` (f, p, n_unstable, marginal, floor, ... per point). A continuation
+    that stops keeps the points before it (logged)."""
+    if not (isinstance(max_steps, int) and max_steps >= 1):
+        raise InputError(f"max_steps = {max_steps!r} must be an integer >= 1")
+    if direction not in (1, -1):
+        raise InputError(f"direction = {direction!r} must be +1 or -1")
+    model = state.model
+    load_field(model.problem, state.state.u, state.state.s)
+    model.problem.set_parameter("f", state.f)
+    solver = ConfirmedStability(model.problem, ps.STABILITY)
+    settings = replace(ps.CONTINUATION, direction=direction, max_steps=max_steps)
+    try:
+        branch = continuation(model.problem, "f", bounds, settings, events=[Fold()], stability=solver)
+    except ConvergenceError as error:
+        branch = getattr(error, "branch", None)
+        if branch is None or not branch.points:
+            raise
+        log.warning("the %s's continuation stopped: %s", state.kind, error)
+    finally:
+        solver.destroy()
+    return ps.rows(branch)
 
 
 # -- the states ------------------------------------------------------------------------------

@@ -9,7 +9,8 @@ known Morse index, 2 and 3 stripe fronts on the rectangle [0, 30 n] x [0, 6] (ce
 mirrored from the one-front stripe dof for dof: n - 1 unstable eigenvalues.
 Per state: the clusters (connected dense regions), n_unstable, marginal, the resolution floor, the
 largest eigenvalues on the full domain and n_unstable on the reduced one, Newton's correction of
-the unfolded guess, and the time. Plot: 1/zeta of each state. `--quick`: the centred cluster and
+the unfolded guess, the time, and a short continuation in f (8 points towards larger f) on the
+half-disk from the unfolded state with its unstable counts. Plot: 1/zeta of each state. `--quick`: the centred cluster and
 the ring only (no continuation).
 """
 from __future__ import annotations
@@ -27,11 +28,15 @@ from studies._common import run_study
 GAMMA, F = 0.9, 0.85
 DIAMETER, CELLS = 40.0, 80
 STRIPE = {"length": 30.0, "width": 6.0, "cells": 60}
+CONTINUED = 8  # points of the short continuation on the half-disk from each unfolded state
 log = logging.getLogger(__name__)
 
 
 def _describe(state: hd.HalfDiskState) -> dict:
     x, u = hd.gathered_field(state.model, state.state.u)
+    started = time.perf_counter()
+    continued = [] if state.model.domain.shape != "half-disk" else hd.follow_on(state, max_steps=CONTINUED)
+    continued_seconds = time.perf_counter() - started
     record = state.summary()
     stability = record["stability"]
     reduced = record.pop("reduced")
@@ -41,6 +46,8 @@ def _describe(state: hd.HalfDiskState) -> dict:
            "count": stability["count"], "eigenvalues": stability["eigenvalues_re"][:6],
            "reduced_n_unstable": None if reduced is None else reduced["n_unstable"],
            "reduced_eigenvalues": None if reduced is None else reduced["eigenvalues_re"][:3],
+           "continued": [{key: point[key] for key in ("f", "p", "n_unstable", "marginal", "floor")} for point in continued],
+           "continued_seconds": continued_seconds,
            "field": {"x": x[:, 0].round(6).tolist(), "y": x[:, 1].round(6).tolist(),
                      "n": (1.0 / (1.0 + np.exp(u))).round(8).tolist()}}
     log.info("%s (%s, %d unknowns): %d cluster(s), p = %.6f, %d unstable (reduced domain: %s), marginal %s, floor %.2e, "
@@ -48,6 +55,10 @@ def _describe(state: hd.HalfDiskState) -> dict:
              row["unknowns"], row["clusters"], row["p"], row["n_unstable"], row["reduced_n_unstable"], row["marginal"],
              row["floor"], ", ".join(f"{v:.4g}" for v in row["eigenvalues"][:4]), row["change"],
              ", ".join(f"{key} {value:.1f} s" for key, value in row["seconds"].items()))
+    if continued:
+        log.info("%s continued on the half-disk over f in [%.4f, %.4f] (%d points, %.1f s): n_unstable %s", row["kind"],
+                 min(p["f"] for p in continued), max(p["f"] for p in continued), len(continued), continued_seconds,
+                 sorted({p["n_unstable"] for p in continued}))
     return row
 
 

@@ -104,6 +104,15 @@ def test_the_half_disks_spectrum_holds_the_quarter_disks(states):
             assert np.min(np.abs(half - value)) < 1e-2 * abs(value), (kind, value, half)
 
 
+def test_the_wall_pair_continued_on_the_half_disk_stays_a_saddle(states):
+    pair = states["wall pair"]
+    rows = hd.follow_on(pair, max_steps=4)
+    # the continuation starts at the unfolded state, and the exchange of mass stays unstable along it
+    assert rows[0]["f"] == pytest.approx(F, abs=1e-12) and rows[0]["n_unstable"] == pair.stability["n_unstable"]
+    assert len(rows) > 1 and max(row["f"] for row in rows) > F
+    assert all(row["n_unstable"] >= 1 or row["marginal"] for row in rows)
+
+
 def _fronts(state) -> int:
     """Changes of side of the midpoint between gas and dense phase along the rectangle's mid-line."""
     x, u = hd.gathered_field(state.model, state.state.u)
