@@ -6,15 +6,17 @@ quarter-disk, mirrored x -> -x, is a steady state of the half-disk: the no-flux 
 radius x = 0 is the mirror symmetry, and the mass constraint (a mean) and the uniform pressure are
 unchanged. The quarter-disk holds only the half-disk's states that are symmetric about x = 0, and
 in exchange it has no mode that breaks that symmetry: it is where such states are well
-conditioned, and where they are found by switching (`forms.phase_separated.follow`) at the
-quarter-disk's own branch points, the Neumann modes cos(m theta) J_m with m even:
+conditioned. The three states of the half-disk (`quarter_disk_states`, `half_disk_states`):
 
-* m = 2 (the first): the half whose cluster sits at the corner where the arc meets the x-axis.
-  Unfolded, a cluster at each end of the half-disk's diameter: two wall clusters with the gas
-  between them.
-* m = 0 (the second): the half with the dense phase in the centre (a round cluster, unfolded a
-  centred cluster at the middle of the diameter) and the half with the dense phase along the arc
-  and a gas bubble in the centre (unfolded, a ring: one dense annulus along the arc).
+* the wall pair: switched (`forms.phase_separated.follow`) at the quarter-disk's first branch
+  point, the Neumann mode cos(2 theta) J_2, the stretch of the half whose cluster sits at the
+  corner where the arc meets the x-axis, clear of the other radius. Unfolded, a cluster at each
+  end of the half-disk's diameter with the gas between them.
+* the centred cluster: the 1D front bent round (`forms.round_cluster.cluster_guess`'s idea), dense
+  inside, Newton at fixed f; unfolded, a cluster at the middle of the diameter.
+* the ring: the same front bent the other way, dense along the arc round a gas bubble; unfolded,
+  one dense annulus along the arc. (The m = 0 branch point's ring half is a ring only near the
+  branch point; see `quarter_disk_states`.)
 
 The gmsh meshes of the quarter- and the half-disk do not match, so the state is carried over by
 interpolation (`unfold`): u = ln(zeta - 1), smooth through the fronts, at the half-disk's dof
@@ -30,7 +32,9 @@ Physics. Two clusters that can exchange mass through the gas are a saddle: the l
 at the smaller one's expense (coarsening), and the rate of that exchange is set by the gas's
 exponential tails between them, of order exp(-d/xi) (d the gas's width between them, xi =
 `forms.phase_separated.gas_decay_length`). So the two-cluster state has an unstable eigenvalue
-on the half-disk, which the quarter-disk does not see (its perturbation is odd in x). The
+on the half-disk, which the quarter-disk does not see (its perturbation is odd in x), and so
+have the centred cluster and the ring's gas bubble, which slide along the diameter towards the
+arc, as the centred cluster of a 1D box slides towards a wall. The
 eigen-analysis is made on the half-disk (`analyse`: eigenvalues nearest zero, n_unstable,
 marginal and the resolution floor, `bifurcation.eigen`), where an eigenvalue below the floor is
 reported as marginal, never as stable. On the rectangle, n stripes (n fronts, from the one-front
@@ -40,8 +44,8 @@ along y is damped by the front's stiffness F k_y^2 besides.
 
 `count_clusters` counts the connected dense regions of a state: the dofs where n = 1/zeta lies
 above the midpoint of the gas plateau 1/(1 + eps_max) and the dense plateau 1/(1 + eps_min),
-connected through the edges of the Delaunay triangulation of the dof coordinates (the domains are
-convex).
+connected through the short edges of the Delaunay triangulation of the dof coordinates (the
+domains are convex). `follow_on` continues an unfolded state in f on the full domain.
 """
 from __future__ import annotations
 
@@ -66,7 +70,7 @@ from forms.reflection import mirror_coordinates
 from forms.round_cluster import FlatFront, flat_front
 from forms.spatial import Domain, SpatialModel, finite_size_spinodal, mode_wavenumber, spatial_model
 
-__all__ = ["HalfDiskState", "UNFOLD_NEWTON", "gathered_field", "images", "unfold", "unfolded", "clusters",
+__all__ = ["HalfDiskState", "KINDS", "UNFOLD_NEWTON", "gathered_field", "images", "unfold", "unfolded", "clusters",
            "count_clusters", "stability_record", "analyse", "follow_on", "switched_state", "quarter_disk_states", "half_disk_states", "stripes"]
 
 log = logging.getLogger(__name__)
@@ -75,7 +79,7 @@ log = logging.getLogger(__name__)
 # within these iterations, else the unfolding is wrong (ConvergenceError).
 UNFOLD_NEWTON = {"max_iterations": 12, "step_tolerance": 1e-12}
 MATCH = 1e-9  # relative to the domain's length: a target dof this near a source dof's image is that dof
-KINDS = ("wall pair", "centre", "ring")
+KINDS = ("wall pair", "centre", "ring")  # the half-disk states that `quarter_disk_states` builds
 
 
 @dataclass
