@@ -172,7 +172,8 @@ def test_the_interpolation_error_converges_under_refinement():
     # Newton's correction of the unfolded guess is the error of carrying the quarter-disk's discrete
     # state onto the half-disk's mesh: linear interpolation and both meshes' own errors, all O(h^2)
     # for P1. Measured on the centred cluster (entered without a continuation) at cell sizes 1, 0.5
-    # and 0.25: the ratio of successive corrections must approach 4.
+    # and 0.25: the order must approach 2 (measured 1.68 and 1.74: corrections 0.054, 0.017, 0.0050;
+    # the gmsh meshes are not nested, so the order is only near its asymptote).
     params = preset("fig3")
     changes = []
     for cells in (40, 80, 160):
