@@ -55,6 +55,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from bifurcation.continuation import ContinuationSettings, continuation
@@ -159,7 +160,7 @@ def unfold(source: SpatialModel, state: State, target: SpatialModel) -> tuple[St
     points = images(V.tabulate_dof_coordinates()[:n, :source.mesh.geometry.dim], source.domain, target.domain)
     distance, nearest = cKDTree(xs).query(points) if n else (np.zeros(0), np.zeros(0, dtype=int))
     comm = target.mesh.comm
-    exact = comm.allreduce(float(np.max(distance, initial=0.0)), op=_max()) <= MATCH * source.domain.length
+    exact = comm.allreduce(float(np.max(distance, initial=0.0)), op=MPI.MAX) <= MATCH * source.domain.length
     if exact:
         values = us[nearest]
     elif xs.shape[1] == 1:
@@ -173,12 +174,6 @@ def unfold(source: SpatialModel, state: State, target: SpatialModel) -> tuple[St
     u.getArray()[:n] = values
     u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
     return State(u, state.s.copy(), state.p), exact
-
-
-def _max():
-    from mpi4py import MPI
-
-    return MPI.MAX
 
 
 def unfolded(source: SpatialModel, state: State, domain: Domain, f: float) -> tuple[SpatialModel, State, float]:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from petsc4py import PETSc
 
+from bifurcation.errors import InputError
 from bifurcation.newton import LinearSystem
 from forms import half_disk_states as hd
 from forms import phase_separated as ps
@@ -18,6 +19,24 @@ GAMMA, F = 0.9, 0.85
 # The cheapest disk whose wall clusters stay apart at f = 0.85: diameter 40 (about 13 gas decay
 # lengths), cell size 0.5 (P1) as the half-disk tests of forms.phase_separated use
 DIAMETER, CELLS = 40.0, 80
+
+
+def test_unfolding_refuses_domains_that_are_not_mirror_copies():
+    quarter = Domain(2, "quarter-disk", 40.0, None, 80, 1)
+    with pytest.raises(InputError, match="diameter"):
+        hd.images(np.zeros((1, 2)), quarter, Domain(2, "half-disk", 30.0, None, 60, 1))
+    with pytest.raises(InputError, match="no unfolding from a quarter-disk onto a disk"):
+        hd.images(np.zeros((1, 2)), quarter, Domain(2, "disk", 40.0, None, 80, 1))
+    with pytest.raises(InputError, match="mirror copies"):
+        hd.images(np.zeros((1, 2)), Domain(2, "rectangle", 30.0, 6.0, 60, 1), Domain(2, "rectangle", 45.0, 6.0, 90, 1))
+    with pytest.raises(InputError, match="copies"):
+        hd.stripes(preset("fig3"), 30.0, 6.0, 60, F, GAMMA, (1,))
+    # the images of the half-disk's points are the quarter-disk's (|x|, y); of the rectangle's, mirrored at x = L
+    points = np.array([[-3.0, 2.0], [4.0, 1.0]])
+    assert np.array_equal(hd.images(points, quarter, Domain(2, "half-disk", 40.0, None, 80, 1)), [[3.0, 2.0], [4.0, 1.0]])
+    mirrored = hd.images(np.array([[40.0, 1.0], [70.0, 2.0]]), Domain(2, "rectangle", 30.0, 6.0, 60, 1),
+                         Domain(2, "rectangle", 90.0, 6.0, 180, 1))
+    assert np.allclose(mirrored, [[20.0, 1.0], [10.0, 2.0]])
 
 
 @pytest.fixture(scope="module")
