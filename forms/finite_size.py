@@ -90,9 +90,16 @@ class FiniteSizeDiagram:
         domain = {"dim": d.dim, "shape": d.shape, "length": d.length, "cells": d.cells, "degree": d.degree}
         if d.shape == "rectangle":
             domain["width"] = d.rect_width
-        return {"domain": domain,
-                "spinodal": self.spinodal, "binodal": self.binodal, "bulk": self.bulk, "codim2": self.codim2,
-                "stops": self.stops, "timing": self.timing}
+        # a grid value a curve does not reach (past the critical point, beyond where a leg stopped,
+        # listed in `stops`) is null: JSON has no NaN
+        return {"domain": domain, **{name: _nulls(getattr(self, name)) for name in ("spinodal", "binodal", "bulk")},
+                "codim2": self.codim2, "stops": self.stops, "timing": self.timing}
+
+
+def _nulls(curve: dict) -> dict:
+    """The curve's lists with None for each NaN."""
+    return {key: [None if isinstance(v, float) and math.isnan(v) else v for v in values] if isinstance(values, list)
+            else values for key, values in curve.items()}
 
 
 def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:

@@ -219,3 +219,21 @@ def test_half_disk_branch_point_curve_is_the_dispersion_relations_at_its_first_m
     reference = [finite_size_spinodal(PARAMS, k, g) for g in diagram.spinodal["gamma"]]
     assert np.max(np.abs(np.array(diagram.spinodal["f"]) - reference)) < 1e-6
     assert not diagram.stops
+
+
+def test_grid_values_a_curve_does_not_reach_are_null_in_the_json():
+    # past Gamma_c the bulk curves have no point, and near it the box's legs stop (at Gamma =
+    # 1.157059 on L = 100, f -> 1): those grid values are written as null, never as NaN
+    import json
+
+    from bifurcation import io
+    from forms.finite_size import FiniteSizeDiagram
+
+    gamma = [1.1, 1.2]
+    curve = {"gamma": gamma, "f": [0.99, math.nan], "p": [30.0, math.nan]}
+    diagram = FiniteSizeDiagram(Domain(1, "interval", 100.0, None, 400, 2), np.array(gamma), curve, dict(curve),
+                                {"gamma": gamma, "spinodal": [0.99, math.nan], "binodal": [0.98, math.nan]})
+    written = json.loads(io.dumps(diagram.as_json()))
+    for name in ("spinodal", "binodal"):
+        assert written[name]["f"] == [0.99, None] and written[name]["p"] == [30.0, None]
+    assert written["bulk"]["binodal"] == [0.98, None] and written["bulk"]["gamma"] == gamma
