@@ -186,3 +186,35 @@ def test_front_interaction_decays_like_exp_minus_d_over_xi():
     assert rates[0] > 0 and rates[1] > 0
     predicted = math.exp(-(widths[1] - widths[0]) / xi)  # 5.4e-5 here
     assert 0.5 < (rates[1] / rates[0]) / predicted < 2.0
+
+
+def test_a_two_front_branch_followed_on_the_full_box_from_its_unfolded_state_is_the_unfolded_branch():
+    # From the unfolded state the full box's own corrector follows the branch (12 steps towards
+    # larger f), one unstable eigenvalue all along and no branch point; its last state is the
+    # unfolded half-box state at that f, up to the corrector's tolerance (the same discrete steady state)
+    from dataclasses import replace
+
+    from bifurcation.events import Fold
+    from bifurcation.switching import ConfirmedStability
+    from petsc4py import PETSc
+
+    params = preset("fig3")
+    model, state = two_front_state(params, LENGTH, FILLING, GAMMA, 4)
+    solver = ConfirmedStability(model.problem, ps.STABILITY)
+    try:
+        branch = continuation(model.problem, "f", (0.6, 0.97), replace(ps.CONTINUATION, max_steps=12), events=[Fold()],
+                              stability=solver)
+    finally:
+        solver.destroy()
+        state.destroy()
+    assert len(branch.points) == 13 and branch.points[-1].parameters["f"] > FILLING + 0.02
+    assert all(p.stability["n_unstable"] == 1 and not p.stability["marginal"] for p in branch.points)
+    assert not branch.branch_points and not branch.events_of("fold")
+    last = branch.last
+    _, unfolded = two_front_state(params, LENGTH, last.p, GAMMA, 4)
+    difference = last.u.copy()
+    difference.axpy(-1.0, unfolded.u)
+    assert difference.norm(PETSc.NormType.NORM_INFINITY) < 1e-8 * unfolded.u.norm(PETSc.NormType.NORM_INFINITY)
+    assert abs(last.s[0] - unfolded.s[0]) < 1e-10
+    difference.destroy()
+    unfolded.destroy()
