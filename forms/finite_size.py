@@ -62,6 +62,10 @@ class FiniteSizeSettings:
     max_steps: int = 400
     spinodal: bool = True
     binodal: bool = True
+    # both curves again on half the cells: a grid value that moves by more than the tolerance
+    # (or that the coarse curves do not reach) is listed as unresolved
+    resolution_check: bool = True
+    resolution_tolerance: float = 1e-3
 
     def __post_init__(self):
         if not (math.isfinite(self.gamma_min) and math.isfinite(self.gamma_max) and self.gamma_min < self.gamma_max):
@@ -69,6 +73,9 @@ class FiniteSizeSettings:
                              "need finite values with gamma-min < gamma-max")
         if not 3 <= self.points <= 10000:
             raise InputError(f"--points {self.points!r} is outside the allowed range: 3 <= points <= 10000")
+        if not (math.isfinite(self.resolution_tolerance) and self.resolution_tolerance > 0):
+            raise InputError(f"--resolution-tol {self.resolution_tolerance!r} is outside the allowed range: "
+                             "resolution-tol > 0")
 
 
 @dataclass
@@ -82,6 +89,7 @@ class FiniteSizeDiagram:
     bulk: dict  # gamma, spinodal, binodal (f of the 0D curves)
     codim2: list[dict] = field(default_factory=list)
     stops: list[dict] = field(default_factory=list)  # curve legs that ended before their bound, and why
+    resolution: dict = field(default_factory=dict)  # the check on half the cells (`_resolution`); empty if skipped
     timing: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
 
@@ -93,13 +101,13 @@ class FiniteSizeDiagram:
         # a grid value a curve does not reach (past the critical point, beyond where a leg stopped,
         # listed in `stops`) is null: JSON has no NaN
         return {"domain": domain, **{name: _nulls(getattr(self, name)) for name in ("spinodal", "binodal", "bulk")},
-                "codim2": self.codim2, "stops": self.stops, "timing": self.timing}
+                "codim2": self.codim2, "stops": self.stops, "resolution": _nulls(self.resolution), "timing": self.timing}
 
 
 def _nulls(curve: dict) -> dict:
     """The curve's lists with None for each NaN."""
     return {key: [None if isinstance(v, float) and math.isnan(v) else v for v in values] if isinstance(values, list)
-            else values for key, values in curve.items()}
+            else _nulls(values) if isinstance(values, dict) else values for key, values in curve.items()}
 
 
 def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:
@@ -264,5 +272,50 @@ def finite_size_diagram(params: ModelParameters, domain: Domain, settings: Finit
         result.binodal = curve("binodal", lambda cont: fold_curve(
             problem, fold, "gamma", bounds, cont, events=[*crossings, Cusp(), Fold("turn")]), ("cusp", "turn"))
         fold.state.destroy()
+    if settings.resolution_check:
+        clock = time.perf_counter()
+        result.resolution = _resolution(params, domain, settings, result, comm)
+        timing["resolution_check_s"] = time.perf_counter() - clock
     timing["total_s"] = sum(timing.values())
     return result
+
+
+def _resolution(params: ModelParameters, domain: Domain, settings: FiniteSizeSettings, fine: FiniteSizeDiagram,
+                comm) -> dict:
+    """Both curves recomputed on half the cells: per curve the change of f at each grid value
+    (NaN where either resolution has no value) and the grid values that are `unresolved`: those
+    whose f moves by more than the tolerance, or that only one resolution reaches. At the
+    elements' rate (4 for P2, 2 for P1) the finer curve's own error is the change over 15 (P2)
+    or 3 (P1); a change far beyond that rate, or a value that comes and goes, is a front or a
+    curve the mesh does not follow."""
+    cells = domain.cells // 2
+    check = {"cells": cells, "tolerance": settings.resolution_tolerance, "unresolved": []}
+    curves = [name for name in ("spinodal", "binodal") if getattr(settings, name)]
+    if cells < 2:
+        check["failed"] = f"--cells {domain.cells}: too few cells to halve"
+    else:
+        try:
+            coarse = finite_size_diagram(params, replace(domain, cells=cells), replace(settings, resolution_check=False),
+                                         comm)
+        except ConvergenceError as error:
+            check["failed"] = str(error)
+    if "failed" in check:
+        log.warning("resolution check on %d cells failed: %s; every value is unchecked", cells, check["failed"])
+        for name in curves:
+            check[name] = [math.nan] * len(fine.gamma)
+            check["unresolved"].extend({"curve": name, "gamma": float(g)} for g in fine.gamma)
+        return check
+    for name in curves:
+        f_fine = np.array(getattr(fine, name)["f"], dtype=float)
+        f_coarse = np.array(getattr(coarse, name)["f"], dtype=float)
+        change = f_fine - f_coarse
+        check[name] = change.tolist()
+        for gamma, fine_value, coarse_value, moved in zip(fine.gamma, f_fine, f_coarse, change):
+            if math.isnan(fine_value) and math.isnan(coarse_value):
+                continue  # beyond both curves' reach (past the critical point, a stopped leg)
+            if not abs(moved) <= settings.resolution_tolerance:
+                check["unresolved"].append({"curve": name, "gamma": float(gamma)})
+                log.warning("the %s at Gamma = %.6g is not resolved: on %d cells f = %.6g, on %d f = %.6g; "
+                            "rerun with --cells %d", name, gamma, domain.cells, fine_value, cells, coarse_value,
+                            2 * domain.cells)
+    return check

@@ -2,12 +2,14 @@
 the dispersion relation of the 0D closures, the fold curve against folds located on one-parameter
 branches, the fold's convergence rate under refinement, and the same curves under MPI."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
 from bifurcation.continuation import ContinuationSettings
+from bifurcation.errors import InputError
 from forms import phase_separated as ps
 from forms.finite_size import FiniteSizeSettings, finite_size_diagram, first_pitchfork
 from forms.homogeneous import spinodal
@@ -26,7 +28,7 @@ def test_branch_point_curve_is_the_dispersion_relations_spinodal():
     # The first branch point of the homogeneous branch, continued in Gamma by Moore's system,
     # against F k^2 + dPhi/dzeta = 0 at k = pi/L from the 0D closures (brentq), at five Gamma.
     # P2 on h = 1: the discrete k^2 is pi^2/L^2 to ~1e-11, the homogeneous state exact.
-    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=5, binodal=False)
+    settings = FiniteSizeSettings(gamma_min=0.7, gamma_max=1.1, points=5, binodal=False, resolution_check=False)
     diagram = finite_size_diagram(PARAMS, _interval(50, 2), settings)
     gamma, f = np.array(diagram.spinodal["gamma"]), np.array(diagram.spinodal["f"])
     assert np.max(np.abs(gamma - np.linspace(0.7, 1.1, 5))) < 1e-9
@@ -48,7 +50,7 @@ def _one_parameter_fold(domain, gamma):
 
 def test_fold_curve_meets_the_folds_of_one_parameter_branches():
     domain = _interval(100, 2)
-    settings = FiniteSizeSettings(gamma_min=0.8, gamma_max=1.0, points=3, spinodal=False)
+    settings = FiniteSizeSettings(gamma_min=0.8, gamma_max=1.0, points=3, spinodal=False, resolution_check=False)
     diagram = finite_size_diagram(PARAMS, domain, settings)
     gamma, f = diagram.binodal["gamma"], diagram.binodal["f"]
     for g, value in zip(gamma, f):
@@ -61,7 +63,7 @@ def test_fold_curve_meets_the_folds_of_one_parameter_branches():
 @pytest.mark.parametrize("degree, cells, order", [(1, (100, 200, 400), 2.0), (2, (50, 100, 200), 4.0)])
 def test_fold_curve_converges_at_the_elements_rate(degree, cells, order):
     # the fold on the curve at Gamma = 0.9 (an event of the continuation from Gamma = 0.9 + 0.005)
-    settings = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False)
+    settings = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False, resolution_check=False)
     folds = [finite_size_diagram(PARAMS, _interval(n, degree), settings).binodal["f"][1] for n in cells]
     rate = math.log2((folds[0] - folds[1]) / (folds[1] - folds[2]))
     assert abs(rate - order) < 0.1
@@ -76,6 +78,9 @@ def test_curves_distributed_equal_serial():
     difference = max(np.max(np.abs(np.array(a[key]) - np.array(b[key])))
                      for a, b in ((distributed.spinodal, serial.spinodal), (distributed.binodal, serial.binodal))
                      for key in ("gamma", "f"))
+    difference = max(difference, *(np.max(np.abs(np.array(distributed.resolution[name]) - serial.resolution[name]))
+                                   for name in ("spinodal", "binodal")))
+    assert distributed.resolution["unresolved"] == serial.resolution["unresolved"]
     difference = MPI.COMM_WORLD.allreduce(difference, op=MPI.MAX)
     assert difference < 1e-10
 
@@ -162,10 +167,33 @@ def test_command_json(tmp_path):
     assert np.max(np.abs(np.array(data["spinodal"]["f"]) - reference)) < 1e-8
     assert np.all(np.array(data["binodal"]["f"]) > np.array(data["bulk"]["binodal"]))
     assert len(data["binodal"]["p"]) == 3 and data["codim2"] == []
+    # the default resolution check: both curves again on 25 cells, every value within 1e-3
+    check = data["resolution"]
+    assert check["cells"] == 25 and check["unresolved"] == [] and "resolution check on 25 cells" in run.stdout
+    assert all(abs(change) <= 1e-3 for change in check["spinodal"] + check["binodal"])
+
+
+def test_resolution_check_lists_the_values_half_the_cells_move_and_bounds_the_others():
+    # P1 folds at Gamma = 0.89, 0.9, 0.91 on L = 50 against P2 on 400 cells (within ~1e-8): on
+    # 100 cells the change from 50 cells (~7e-4) bounds the true error (~2e-4, order 2) and stays
+    # under 1e-3; on 50 cells the true error (~9e-4) exceeds a tolerance of 5e-4 and so does the change
+    curve = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False, resolution_check=False)
+    reference = np.array(finite_size_diagram(PARAMS, _interval(400, 2), curve).binodal["f"])
+    checked = FiniteSizeSettings(gamma_min=0.89, gamma_max=0.91, points=3, spinodal=False)
+    resolved = finite_size_diagram(PARAMS, _interval(100, 1), checked)
+    error = np.abs(np.array(resolved.binodal["f"]) - reference)
+    assert resolved.resolution["cells"] == 50 and resolved.resolution["unresolved"] == []
+    assert np.all(error < np.abs(resolved.resolution["binodal"])) and np.all(error < 1e-3)
+    coarse = finite_size_diagram(PARAMS, _interval(50, 1), replace(checked, resolution_tolerance=5e-4))
+    assert np.all(np.abs(np.array(coarse.binodal["f"]) - reference) > 5e-4)
+    assert [(u["curve"], u["gamma"]) for u in coarse.resolution["unresolved"]] == \
+        [("binodal", g) for g in coarse.gamma]
+    with pytest.raises(InputError, match="--resolution-tol"):
+        FiniteSizeSettings(resolution_tolerance=0.0)
 
 
 # -- 2D: the rectangle's stripe is the interval's cluster extruded ---------------------------
-STRIPE = FiniteSizeSettings(gamma_min=0.895, gamma_max=0.905, points=3, spinodal=False)
+STRIPE = FiniteSizeSettings(gamma_min=0.895, gamma_max=0.905, points=3, spinodal=False, resolution_check=False)
 
 
 def test_rectangle_stripe_fold_converges_to_the_intervals_at_the_elements_rate():
@@ -183,7 +211,8 @@ def test_command_on_a_small_rectangle(tmp_path):
     import json
 
     run = _granular_bif("finite-size-diagram", "--dim", "2", "--length", "30", "--cells", "15", "--degree", "1",
-                        "--gamma-min", "0.895", "--gamma-max", "0.905", "--points", "3", "--out", str(tmp_path))
+                        "--gamma-min", "0.895", "--gamma-max", "0.905", "--points", "3", "--no-resolution-check",
+                        "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     assert "rectangle 30 x 18" in run.stdout
     data = json.loads((tmp_path / "finite-size-diagram.json").read_text())
@@ -213,7 +242,7 @@ def test_half_disk_branch_point_curve_is_the_dispersion_relations_at_its_first_m
     from scipy.special import jnp_zeros
 
     domain = Domain(2, "half-disk", 20.0, None, 20, 2)
-    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3, binodal=False)
+    settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3, binodal=False, resolution_check=False)
     diagram = finite_size_diagram(PARAMS, domain, settings)
     k = jnp_zeros(1, 1)[0] / 10.0
     reference = [finite_size_spinodal(PARAMS, k, g) for g in diagram.spinodal["gamma"]]
@@ -232,8 +261,10 @@ def test_grid_values_a_curve_does_not_reach_are_null_in_the_json():
     gamma = [1.1, 1.2]
     curve = {"gamma": gamma, "f": [0.99, math.nan], "p": [30.0, math.nan]}
     diagram = FiniteSizeDiagram(Domain(1, "interval", 100.0, None, 400, 2), np.array(gamma), curve, dict(curve),
-                                {"gamma": gamma, "spinodal": [0.99, math.nan], "binodal": [0.98, math.nan]})
+                                {"gamma": gamma, "spinodal": [0.99, math.nan], "binodal": [0.98, math.nan]},
+                                resolution={"cells": 200, "spinodal": [1e-9, math.nan], "binodal": [2e-6, math.nan]})
     written = json.loads(io.dumps(diagram.as_json()))
+    assert written["resolution"]["binodal"] == [2e-6, None]
     for name in ("spinodal", "binodal"):
         assert written[name]["f"] == [0.99, None] and written[name]["p"] == [30.0, None]
     assert written["bulk"]["binodal"] == [0.98, None] and written["bulk"]["gamma"] == gamma

@@ -56,7 +56,8 @@ def test_switched_fold_in_gamma_is_the_fold_curves_point_at_this_filling(run):
     gamma = run.folds[0].gamma
     assert run.branch_points[0].gamma < gamma < 1.0  # subcritical: the cluster exists where the gas is stable
     # the fold curve f(Gamma) of the same mesh, read at the fold's Gamma, is this run's f
-    curve = FiniteSizeSettings(gamma_min=gamma - 0.01, gamma_max=gamma + 0.01, points=3, spinodal=False)
+    curve = FiniteSizeSettings(gamma_min=gamma - 0.01, gamma_max=gamma + 0.01, points=3, spinodal=False,
+                               resolution_check=False)
     diagram = finite_size_diagram(PARAMS, DOMAIN, curve, comm=MPI.COMM_SELF)
     assert abs(diagram.binodal["gamma"][1] - gamma) < 1e-9
     assert abs(diagram.binodal["f"][1] - FILLING) < 1e-8

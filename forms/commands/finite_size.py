@@ -27,6 +27,12 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                        help="largest Gamma (default 1.1)")
     group.add_argument("--points", type=count(3), default=21, metavar="N",
                        help="Gamma values sampled on each curve, both ends included (default 21)")
+    group = parser.add_argument_group("the resolution check")
+    group.add_argument("--no-resolution-check", dest="resolution_check", action="store_false",
+                       help="skip the second run on half the cells (by default both curves are recomputed there "
+                            "and each grid value whose f moves by more than --resolution-tol is listed as unresolved)")
+    group.add_argument("--resolution-tol", type=number("resolution-tol > 0"), default=1e-3, metavar="DF",
+                       help="the largest change of f on half the cells of a resolved value (default 1e-3)")
     add_model_options(parser)
 
 
@@ -40,7 +46,8 @@ def _run(args: argparse.Namespace) -> Report:
         raise InputError(f"--gamma-max {args.gamma_max!r} is outside the allowed range: gamma-max > gamma-min = "
                          f"{args.gamma_min!r}")
     domain = domain_from_args(args)
-    settings = FiniteSizeSettings(gamma_min=args.gamma_min, gamma_max=args.gamma_max, points=args.points)
+    settings = FiniteSizeSettings(gamma_min=args.gamma_min, gamma_max=args.gamma_max, points=args.points,
+                                  resolution_check=args.resolution_check, resolution_tolerance=args.resolution_tol)
     diagram = finite_size_diagram(params, domain, settings)
     data = {**diagram.as_json(), "preset": args.preset, "params": params.as_dict()}
     from forms.plots.finite_size import figure
@@ -67,6 +74,16 @@ def _summary(diagram) -> str:
     for stop in diagram.stops:
         lines.append(f"  the {stop['curve']} curve ({'up' if stop['direction'] > 0 else 'down'}) ended at Gamma = "
                      f"{stop['gamma']:.10g}: {stop['reason']}")
+    check = diagram.resolution
+    if check.get("failed"):
+        lines.append(f"  resolution check on {check['cells']} cells failed ({check['failed']}): every value is unchecked")
+    elif check:
+        unresolved = check["unresolved"]
+        lines.append(f"  resolution check on {check['cells']} cells: "
+                     + (f"{len(unresolved)} value(s) move by more than {check['tolerance']:g} or are reached on one "
+                        f"mesh only (rerun with --cells {2 * d.cells}): "
+                        + ", ".join(f"{u['curve']} at Gamma = {u['gamma']:.6g}" for u in unresolved)
+                        if unresolved else f"every value moves by at most {check['tolerance']:g}"))
     return "\n".join(lines)
 
 

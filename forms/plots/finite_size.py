@@ -24,8 +24,18 @@ def figure(data: dict):
     box_b = np.array(data["binodal"]["f"], dtype=float) if data["binodal"] else np.full_like(gamma, np.nan)
     diagram.plot(gamma, box_s, "C0o--", ms=3, label=f"first branch point (L = {length:g})")
     diagram.plot(gamma, box_b, "C1s--", ms=3, label=f"fold of the cluster branch (L = {length:g})")
+    unresolved = data.get("resolution", {}).get("unresolved", [])
+    for name, values, colour in (("spinodal", box_s, "C0"), ("binodal", box_b, "C1")):
+        marked = [(gamma[i], values[i]) for i in range(len(gamma))
+                  if np.isfinite(values[i]) and any(u["curve"] == name and u["gamma"] == gamma[i] for u in unresolved)]
+        if marked:
+            diagram.plot(*zip(*marked), "x", color="C3", ms=9, mew=2,
+                         label=f"{name}: not resolved (moves on half the cells)")
+    labelled = set()
     for point in data["codim2"]:
-        diagram.plot([point["gamma"]], [point["f"]], "kD", label=f"{point['kind']} ({point['curve']})")
+        label = f"{point['kind']} ({point['curve']})"
+        diagram.plot([point["gamma"]], [point["f"]], "kD", label=None if label in labelled else label)
+        labelled.add(label)
     diagram.set_xlabel(r"$\Gamma$")
     diagram.set_ylabel(r"filling fraction $f$")
     diagram.set_title(f"phase diagram, preset {data['preset']}")
