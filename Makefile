@@ -52,9 +52,10 @@ run: deps $(INSTALLED)
 test: test-serial test-mpi
 
 # One worker per core (pytest-xdist); tests sharing an expensive fixture stay on one worker
-# (tests/conftest.py), the others go one at a time to whichever worker is free.
+# (tests/conftest.py), the others go one at a time to whichever worker is free. The 15 slowest
+# are listed at the end: the suite has a time budget.
 test-serial: deps $(INSTALLED)
-	$(PYTHON) -m pytest -p no:cacheprovider --color=no -n auto --dist loadgroup tests
+	$(PYTHON) -m pytest -p no:cacheprovider --color=no -n auto --dist loadgroup --durations=15 tests
 
 # Collective tests on two ranks; rank 1 runs the same tests silently (any failure still fails
 # the run). Each rank gets its own pytest temporary folder so that neither cleans the other's.

@@ -20,6 +20,9 @@ two-rank figures (times are the slowest rank's).
 
     python -m studies.bench_scaling                       # N ~ 1e4 .. 3e5
     python -m studies.bench_scaling --unknowns 1e4 1e5 1e6
+    mpirun -n 2 python -m studies.bench_scaling --unknowns 1e5 1e6 --strategies bordering --repeats 1
+
+Each size also prints its peak resident memory (largest rank, and the sum over ranks).
 """
 from __future__ import annotations
 
@@ -111,30 +114,43 @@ def _perturb(model, domain: Domain) -> None:
     u.x.scatter_forward()
 
 
-def measure(unknowns: float, repeats: int) -> dict:
+def _peak_memory() -> dict:
+    """Peak resident memory in MB so far: the largest rank's and the sum over ranks (sizes run in
+    increasing order, so each size's figure is its own peak)."""
+    import resource
+
+    mine = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+    comm = MPI.COMM_WORLD
+    return {"rank_max_mb": comm.allreduce(mine, op=MPI.MAX), "total_mb": comm.allreduce(mine, op=MPI.SUM)}
+
+
+def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = True) -> dict:
     domain = rectangle(unknowns)
     model = spatial_model(preset("fig3"), domain, FILLING, GAMMA)
     _perturb(model, domain)
     entry = {"unknowns": model.problem.size(), "length": domain.length, "cells": domain.cells}
-    for strategy in STRATEGIES:
+    for strategy in strategies:
         settings = LinearSolverSettings(strategy)
         system = LinearSystem(model.problem, "f", prefix=f"bench_{strategy}_", solver_settings=settings)
         entry[f"newton_{strategy}"] = _timed(_newton_iteration(system), repeats)
         entry[f"fallbacks_{strategy}"] = system.counts.get("fallbacks", 0)
-        if strategy == "direct":
+        if "floor" not in entry:
             floor, iterations, ksp = _floor(system)
             entry["floor"] = _timed(floor, repeats)
             entry["floor_iterations"] = int(np.median(iterations))
             ksp.destroy()
         system.destroy()
-        stability = StabilitySolver(model.problem, replace(StabilitySettings(nev=6, prefix=f"bench_eps_{strategy}_"),
-                                                           linear_solver=settings))
-        counts = []
-        entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
-        entry[f"n_unstable_{strategy}"] = counts[-1]
-        stability.destroy()
-    for strategy in STRATEGIES[1:]:
-        entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
+        if eigen:
+            stability = StabilitySolver(model.problem, replace(
+                StabilitySettings(nev=6, prefix=f"bench_eps_{strategy}_"), linear_solver=settings))
+            counts = []
+            entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
+            entry[f"n_unstable_{strategy}"] = counts[-1]
+            stability.destroy()
+    for strategy in strategies:
+        if strategy != "direct":
+            entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
+    entry["memory"] = _peak_memory()
     return entry
 
 
@@ -149,25 +165,30 @@ def main(argv=None) -> dict:
                         help="field sizes to measure (default 1e4 3e4 1e5 3e5)")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per figure after a warm-up (default 3)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="folder of bench_scaling.json")
+    parser.add_argument("--strategies", nargs="+", choices=STRATEGIES, default=list(STRATEGIES),
+                        help="the seam's strategies to time (default all three; at 1e6 a factorisation may not fit)")
+    parser.add_argument("--no-eigen", dest="eigen", action="store_false", help="skip the eigen-solves")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats {args.repeats} must be >= 1")
     root = io.is_root()
     entries = []
     for unknowns in sorted(args.unknowns):
-        entry = measure(unknowns, args.repeats)
+        entry = measure(unknowns, args.repeats, args.strategies, args.eigen)
         entries.append(entry)
         if root:
             line = ", ".join(f"{key} {entry[key]['median']:.3g} s [{entry[key]['min']:.3g}-{entry[key]['max']:.3g}]"
-                             for key in entry if isinstance(entry[key], dict))
+                             for key in entry if isinstance(entry[key], dict) and "median" in entry[key])
+            ratios = ", ".join(f"{entry[f'{s}_over_floor']:.2f} ({s})" for s in args.strategies if s != "direct")
+            memory = entry["memory"]
             print(f"N = {entry['unknowns']} (L = {entry['length']:g}, {MPI.COMM_WORLD.size} rank(s)): {line}; "
-                  f"iteration/floor {entry['bordering_over_floor']:.2f} (bordering), "
-                  f"{entry['krylov_over_floor']:.2f} (krylov), floor GMRES {entry['floor_iterations']} iterations, "
-                  f"fallbacks {entry['fallbacks_bordering']}/{entry['fallbacks_krylov']}, unstable "
-                  f"{'/'.join(str(entry[f'n_unstable_{s}']) for s in STRATEGIES)}", flush=True)
+                  f"iteration/floor {ratios or '-'}, floor GMRES {entry['floor_iterations']} iterations, fallbacks "
+                  f"{'/'.join(str(entry[f'fallbacks_{s}']) for s in args.strategies)}, unstable "
+                  f"{'/'.join(str(entry.get(f'n_unstable_{s}', '-')) for s in args.strategies)}, peak memory "
+                  f"{memory['rank_max_mb']:.0f} MB per rank, {memory['total_mb']:.0f} MB in all", flush=True)
     sizes = [e["unknowns"] for e in entries]
     fits = {key: exponent(sizes, [e[key]["median"] for e in entries])
-            for key in entries[0] if isinstance(entries[0][key], dict)}
+            for key in entries[0] if isinstance(entries[0][key], dict) and "median" in entries[0][key]}
     result = {"ranks": MPI.COMM_WORLD.size, "filling": FILLING, "gamma": GAMMA, "sizes": entries, "exponents": fits}
     if root:
         print("fitted exponents a of t ~ N^a: " + ", ".join(f"{key} {value:.2f}" for key, value in fits.items()))
