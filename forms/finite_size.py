@@ -52,7 +52,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class FiniteSizeSettings:
-    """The Gamma range and its sampling, the curves' continuation steps (in the weighted arclength)."""
+    """The Gamma range and its sampling, the curves' continuation steps (in the weighted arclength),
+    and the resolution check (both curves again on half the cells; `FiniteSizeDiagram.resolution`)."""
 
     gamma_min: float = 0.7
     gamma_max: float = 1.1
