@@ -108,7 +108,7 @@ class FiniteSizeDiagram:
 def _nulls(curve: dict) -> dict:
     """The curve's lists with None for each NaN."""
     return {key: [None if isinstance(v, float) and math.isnan(v) else v for v in values] if isinstance(values, list)
-            else _nulls(values) if isinstance(values, dict) else values for key, values in curve.items()}
+            else values for key, values in curve.items()}
 
 
 def gamma_grid(settings: FiniteSizeSettings) -> tuple[np.ndarray, float]:

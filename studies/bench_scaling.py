@@ -140,6 +140,8 @@ def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = 
             entry["floor_iterations"] = int(np.median(iterations))
             ksp.destroy()
         system.destroy()
+        if strategy != "direct":
+            entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
         if eigen:
             stability = StabilitySolver(model.problem, replace(
                 StabilitySettings(nev=6, prefix=f"bench_eps_{strategy}_"), linear_solver=settings))
@@ -147,11 +149,13 @@ def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = 
             entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
             entry[f"n_unstable_{strategy}"] = counts[-1]
             stability.destroy()
-    for strategy in strategies:
-        if strategy != "direct":
-            entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
     entry["memory"] = _peak_memory()
     return entry
+
+
+def _timings(entry: dict) -> list[str]:
+    """The keys of `entry` that hold a timing ({median, min, max})."""
+    return [key for key, value in entry.items() if isinstance(value, dict) and "median" in value]
 
 
 def exponent(sizes, times) -> float:
@@ -178,7 +182,7 @@ def main(argv=None) -> dict:
         entries.append(entry)
         if root:
             line = ", ".join(f"{key} {entry[key]['median']:.3g} s [{entry[key]['min']:.3g}-{entry[key]['max']:.3g}]"
-                             for key in entry if isinstance(entry[key], dict) and "median" in entry[key])
+                             for key in _timings(entry))
             ratios = ", ".join(f"{entry[f'{s}_over_floor']:.2f} ({s})" for s in args.strategies if s != "direct")
             memory = entry["memory"]
             print(f"N = {entry['unknowns']} (L = {entry['length']:g}, {MPI.COMM_WORLD.size} rank(s)): {line}; "
@@ -187,8 +191,7 @@ def main(argv=None) -> dict:
                   f"{'/'.join(str(entry.get(f'n_unstable_{s}', '-')) for s in args.strategies)}, peak memory "
                   f"{memory['rank_max_mb']:.0f} MB per rank, {memory['total_mb']:.0f} MB in all", flush=True)
     sizes = [e["unknowns"] for e in entries]
-    fits = {key: exponent(sizes, [e[key]["median"] for e in entries])
-            for key in entries[0] if isinstance(entries[0][key], dict) and "median" in entries[0][key]}
+    fits = {key: exponent(sizes, [e[key]["median"] for e in entries]) for key in _timings(entries[0])}
     result = {"ranks": MPI.COMM_WORLD.size, "filling": FILLING, "gamma": GAMMA, "sizes": entries, "exponents": fits}
     if root:
         print("fitted exponents a of t ~ N^a: " + ", ".join(f"{key} {value:.2f}" for key, value in fits.items()))

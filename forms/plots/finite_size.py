@@ -25,7 +25,7 @@ def figure(data: dict):
     diagram.plot(gamma, box_s, "C0o--", ms=3, label=f"first branch point (L = {length:g})")
     diagram.plot(gamma, box_b, "C1s--", ms=3, label=f"fold of the cluster branch (L = {length:g})")
     unresolved = data.get("resolution", {}).get("unresolved", [])
-    for name, values, colour in (("spinodal", box_s, "C0"), ("binodal", box_b, "C1")):
+    for name, values in (("spinodal", box_s), ("binodal", box_b)):
         marked = [(gamma[i], values[i]) for i in range(len(gamma))
                   if np.isfinite(values[i]) and any(u["curve"] == name and u["gamma"] == gamma[i] for u in unresolved)]
         if marked:
