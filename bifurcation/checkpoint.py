@@ -39,6 +39,10 @@ class Checkpoint:
         self.comm = comm
         self.signature = json.loads(io.dumps(signature))
         self.step = 0
+        # the accepted points never change: each is encoded once, and the manifest, rewritten at
+        # every point, splices their texts (encoding the whole branch each time made a run's
+        # checkpointing grow with the square of its length: 38 s of a 55 s run of 240 points)
+        self._encoded_points: list[str] = []
 
     @property
     def manifest(self) -> Path:
@@ -60,11 +64,16 @@ class Checkpoint:
         self.comm.barrier()
         kept = self._save_branch_points(branch)
         if self.comm.rank == 0:
+            encoded = self._encoded_points
+            encoded.extend(io.dumps(asdict(point)) for point in branch.points[len(encoded):])
             data = {"step": self.step, "slot": slot, "ranks": self.comm.size, "signature": self.signature,
                     "x": {"s": x.s, "p": x.p}, "t": {"s": t.s, "p": t.p}, "h": h,
-                    "values": list(values), "scale": list(scale), "branch": _branch_record(branch),
-                    "branch_point_states": kept}
-            io.write_json(self.manifest, data)
+                    "values": list(values), "scale": list(scale), "branch_point_states": kept}
+            members = {key: io.dumps(value) for key, value in data.items()}
+            members["branch"] = _encoded_object({"points": "[" + ", ".join(encoded) + "]",
+                                                 **{key: io.dumps(value) for key, value in _branch_record(branch).items()}})
+            text = _encoded_object(members) + "\n"
+            io.write_atomic(self.manifest, lambda path: path.write_text(text))
         self.comm.barrier()
 
     def _save_branch_points(self, branch) -> list[dict]:
@@ -116,6 +125,7 @@ class Checkpoint:
             states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
         self.step = data["step"]
         record = data["branch"]
+        self._encoded_points = [io.dumps(point) for point in record["points"]]
         self._kept = list(data["branch_point_states"])
         record["branch_point_states"] = [self._load_branch_point(system, index, scalars)
                                          for index, scalars in enumerate(self._kept)]
@@ -150,9 +160,14 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
         np.save(handle, array)
 
 
+def _encoded_object(members: dict[str, str]) -> str:
+    """The JSON text of an object whose members' values are JSON texts already."""
+    return "{" + ", ".join(f"{json.dumps(key)}: {text}" for key, text in members.items()) + "}"
+
+
 def _branch_record(branch) -> dict:
-    return {"points": [asdict(point) for point in branch.points],
-            "events": [{"kind": e.kind, "test": e.test, "index": e.index, "parameter": e.parameter, "value": e.value,
+    """The branch's record less its points (the manifest holds those encoded once each)."""
+    return {"events": [{"kind": e.kind, "test": e.test, "index": e.index, "parameter": e.parameter, "value": e.value,
                         "record": e.record, "iterations": e.iterations} for e in branch.events],
             "branch_points": [bp.as_record() for bp in branch.branch_points], "stop_reason": branch.stop_reason}
 

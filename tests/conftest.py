@@ -2,6 +2,7 @@ import fcntl
 import inspect
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -26,19 +27,28 @@ def run_env():
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "xdist_group(name): run on one pytest-xdist worker (--dist loadgroup)")
-    config.addinivalue_line("markers", "mpirun: starts mpirun; under pytest-xdist one such test runs at a time")
+    config.addinivalue_line("markers", "mpirun: starts mpirun; under pytest-xdist such a test runs alone")
 
 
-@pytest.fixture(autouse=True)
-def _one_mpirun_at_a_time(request, tmp_path_factory):
-    """Under pytest-xdist, a test marked `mpirun` holds a lock that the workers share. Open MPI polls
-    while a rank waits, so two oversubscribed mpiruns at once on two cores spend their time spinning
-    in each other's way (seen: a 3-rank run of 20 s of CPU took 5 min of wall time beside another)."""
-    if request.node.get_closest_marker("mpirun") is None or not os.environ.get("PYTEST_XDIST_WORKER"):
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Under pytest-xdist, a test marked `mpirun` runs alone: its setup, call and teardown hold a lock
+    that every other test takes shared. Open MPI's ranks poll while they wait, and each collective
+    waits for the slowest rank: beside a busy worker on two cores, a 3-rank Bratu fold of 3 s took
+    27 s. A turnstile in front of the shared lock lets a waiting mpirun test in before the other
+    worker's next test."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
         yield
         return
-    with open(tmp_path_factory.getbasetemp().parent / "mpirun.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    alone = item.get_closest_marker("mpirun") is not None
+    folder = Path(tempfile.gettempdir())
+    with open(folder / f"granular-bif-tests-{run}.turnstile", "a") as turnstile, \
+            open(folder / f"granular-bif-tests-{run}.lock", "a") as lock:
+        fcntl.flock(turnstile, fcntl.LOCK_EX)
+        if not alone:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
         yield
 
 
@@ -71,8 +81,8 @@ def pytest_collection_modifyitems(config, items):
     folder = Path(__file__).resolve().parent
     rank = lambda item: next((i for i, name in enumerate(LONGEST) if item.nodeid.startswith(f"tests/{name}")), len(LONGEST))
     items.sort(key=rank)  # stable: the order within a file is kept
-    # tests that start mpirun wait for each other (`_one_mpirun_at_a_time`): dealt out between the
-    # others, so that a worker waiting for the lock is rare and short
+    # tests that start mpirun run alone (`pytest_runtest_protocol`): dealt out between the others,
+    # so that neither worker waits at the lock for long
     mpirun = [item for item in items if item.get_closest_marker("mpirun")]
     others = [item for item in items if not item.get_closest_marker("mpirun")]
     items[:] = [item for pair in zip(mpirun, others) for item in pair] + others[len(mpirun):] + mpirun[len(others):]
