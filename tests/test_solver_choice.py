@@ -1,4 +1,5 @@
-"""The direct and the iterative corrector give the same branches, branch points, folds and counts."""
+"""The direct and the iterative corrector give the same branches, branch points, folds and counts:
+on an interval, and on a rectangle (2D, serial and under MPI) through the cluster branch's fold."""
 import numpy as np
 import pytest
 
@@ -6,19 +7,32 @@ from forms.branches import BranchesSettings, branches
 from forms.parameters import preset
 from forms.spatial import Domain
 
+SOLVERS = ("direct", "iterative")
+
 
 @pytest.fixture(scope="module")
 def runs():
     domain = Domain(1, "interval", 50.0, None, 200, 1)
     settings = dict(f_start=0.78, f_stop=0.86, switch_low=0.6)
-    return {solver: branches(preset("fig3"), domain, BranchesSettings(**settings, solver=solver))
-            for solver in ("direct", "iterative")}
+    return {solver: branches(preset("fig3"), domain, BranchesSettings(**settings, solver=solver)) for solver in SOLVERS}
 
 
-def test_the_same_branch_points_folds_and_counts(runs):
-    direct, iterative = runs["direct"], runs["iterative"]
+@pytest.fixture(scope="module")
+def rectangle_runs():
+    # a 30 x 2 rectangle at one cell per diameter: the interval's branch points and stripe branch, on
+    # a 2D mesh with 2D assembly and AMG; the switched branch is followed through its fold and back
+    # up to f = 0.78
+    from mpi4py import MPI
+
+    domain = Domain(2, "rectangle", 30.0, 2.0, 30, 1)
+    settings = dict(f_start=0.78, f_stop=0.86, switch_low=0.6, switch_stop=0.78)
+    return {solver: branches(preset("fig3"), domain, BranchesSettings(**settings, solver=solver), comm=MPI.COMM_WORLD)
+            for solver in SOLVERS}
+
+
+def _assert_the_same(direct, iterative, branch_points: int):
     assert [bp.kind for bp in direct.branch_points] == [bp.kind for bp in iterative.branch_points]
-    assert len(direct.branch_points) >= 3
+    assert len(direct.branch_points) >= branch_points
     assert np.allclose([bp.f for bp in direct.branch_points], [bp.f for bp in iterative.branch_points], rtol=0, atol=1e-9)
     assert [p.n_unstable for p in direct.homogeneous] == [p.n_unstable for p in iterative.homogeneous]
     assert len(direct.folds) == len(iterative.folds) == 2  # the cluster branch through its fold, both halves
@@ -29,10 +43,28 @@ def test_the_same_branch_points_folds_and_counts(runs):
                [n for i, n in enumerate(b.record["n_unstable"]) if i == 0 or n != b.record["n_unstable"][i - 1]]
 
 
+def _counts(result, key: str) -> int:
+    return result.counts.get(key, 0) + sum(b.record["counts"].get(key, 0) for b in result.followed)
+
+
+def test_the_same_branch_points_folds_and_counts(runs):
+    _assert_the_same(runs["direct"], runs["iterative"], 3)
+
+
 def test_the_iterative_run_says_where_it_fell_back(runs):
     # past the bulk spinodal J is indefinite and GMRES + BoomerAMG breaks down at some points: those
     # systems are solved directly, and counted
     direct, iterative = runs["direct"], runs["iterative"]
     assert "fallbacks" not in direct.counts
-    assert iterative.counts.get("fallbacks", 0) + sum(b.record["counts"].get("fallbacks", 0)
-                                                      for b in iterative.followed) > 0
+    assert _counts(iterative, "fallbacks") > 0
+
+
+@pytest.mark.mpi
+def test_on_a_rectangle_the_same_through_the_fold_with_every_system_solved_by_krylov(rectangle_runs):
+    direct, iterative = rectangle_runs["direct"], rectangle_runs["iterative"]
+    _assert_the_same(direct, iterative, 2)
+    # the folds are the stripe's own: a state far from homogeneous, on the cluster branch
+    assert all(fold.f < min(bp.f for bp in direct.branch_points) - 0.05 for fold in direct.folds)
+    # every corrector system, the branch points' and the fold's included, was solved by GMRES
+    assert _counts(direct, "krylov_iterations") == 0 and _counts(iterative, "krylov_iterations") > 0
+    assert _counts(iterative, "fallbacks") == 0
