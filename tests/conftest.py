@@ -55,7 +55,7 @@ def pytest_runtest_protocol(item, nextitem):
 # The files whose tests take longest (in this order, --durations of the whole suite): handed out
 # first, so that the last test a worker takes is a short one and neither waits long for the other.
 LONGEST = ("test_spatial_mpi.py", "test_round_cluster.py", "hard/test_hard_spatial.py", "test_phase_separated.py",
-           "test_checkpoint.py", "hard/test_hard_properties.py", "test_cli.py", "test_jit_cache.py", "test_jit.py")
+           "test_checkpoint.py", "hard/test_hard_properties.py", "test_cli.py", "test_jit.py")
 
 
 def _shared(item, folder: Path):

@@ -1,7 +1,9 @@
-"""The JIT cache on first runs: no compiler chatter on stderr, and a compilation that was
-interrupted (its cache entry left without FFCx's `.c.cached` mark) does not break later runs."""
+"""The JIT cache: a first run compiles without compiler chatter on stderr, a second identical run
+finds every form in the cache, and a compilation that was interrupted (its cache entry left
+without FFCx's `.c.cached` mark) does not break later runs."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -27,24 +29,51 @@ def _timeout(source: Path) -> TimeoutError:  # FFCx 0.5's message, verbatim but 
                         f"        Try cleaning cache (e.g. remove {source}) or increase timeout parameter.")
 
 
-def test_first_run_is_quiet_and_an_interrupted_entry_is_compiled_again(tmp_path):
-    first = _run(tmp_path, *BRANCH)  # compiles every form: no "running build_ext", no gcc command lines
-    assert first.returncode == 0, first.stderr
-    progress = first.stderr.strip().splitlines()
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    """A run with an empty JIT cache (it compiles every form, some 10 s), shared by the tests below;
+    (the cache folder, the finished process)."""
+    cache = tmp_path_factory.mktemp("jit-cache")
+    done = _run(cache, *BRANCH)
+    assert done.returncode == 0, done.stderr
+    return cache, done
+
+
+def _cached(cache: Path) -> set[str]:
+    return {path.name for path in cache.rglob("*") if path.is_file()}
+
+
+def test_first_run_is_quiet_and_a_second_compiles_nothing(first_run):
+    cache, first = first_run
+    progress = first.stderr.strip().splitlines()  # no "running build_ext", no gcc command lines
     assert progress and all(line.startswith("granular-bif: homogeneous branch in f") for line in progress), progress
+    after_first = _cached(cache)
+    assert any(name.startswith("libffcx_forms_") for name in after_first)  # the cache is where we look
+    second = _run(cache, *BRANCH)
+    assert second.returncode == 0, second.stderr
+    assert _cached(cache) - after_first == set()
+    results = [json.loads(run.stdout) for run in (first, second)]
+    for result in results:
+        del result["timing"]
+    assert results[0] == results[1]  # the same branch, to the last digit
+
+
+def test_an_interrupted_entry_is_compiled_again(first_run, tmp_path):
+    shutil.copytree(first_run[0], tmp_path / "cache")  # the shared cache stays whole
+    cache = tmp_path / "cache"
     # What a compilation killed between claiming its entry and finishing it leaves behind.
-    marks = sorted((tmp_path / "fenics").glob("libffcx_forms_*.c.cached"))
+    marks = sorted((cache / "fenics").glob("libffcx_forms_*.c.cached"))
     assert marks
     marks[0].unlink()
     source = marks[0].with_suffix("")
     past = time.time() - 2 * jit.STALE_AFTER_S
     for path in source.parent.glob(source.stem + ".*"):
         os.utime(path, (past, past))
-    again = _run(tmp_path, *BRANCH, "--quiet")  # compiles the entry again, quietly
+    again = _run(cache, *BRANCH, "--quiet")  # compiles the entry again, quietly
     assert again.returncode == 0, again.stderr
     (line,) = again.stderr.strip().splitlines()  # one warning, saying what was done
     assert f"removed {source}" in line
-    results = [json.loads(run.stdout) for run in (first, again)]
+    results = [json.loads(run.stdout) for run in (first_run[1], again)]
     for result in results:
         del result["timing"]
     assert results[0] == results[1]
