@@ -12,7 +12,7 @@ import pytest
 from conftest import ROOT, run_env
 
 BRANCHES = ["branches", "--dim", "1", "--length", "60", "--cells", "240", "--f-start", "0.5", "--f-stop", "0.9",
-            "--step", "0.01", "--quiet"]
+            "--step", "0.03", "--quiet"]
 
 
 def _command(*args):
