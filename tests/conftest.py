@@ -76,7 +76,10 @@ def pytest_collection_modifyitems(config, items):
     """Under `--dist loadgroup` (make test): the tests that share a session- or module-scoped
     fixture of this folder go to one worker, which builds it once; every other test goes alone to
     whichever worker is free."""
-    if config.getoption("dist", "no") != "loadgroup":
+    # collection happens in the workers, where pytest-xdist has set the option dist to "no" and
+    # says loadgroup in its own option (read dist alone, this hook did nothing: a module's shared
+    # fixture was built on both workers)
+    if not (config.getoption("dist", "no") == "loadgroup" or getattr(config.option, "loadgroup", False)):
         return
     folder = Path(__file__).resolve().parent
     rank = lambda item: next((i for i, name in enumerate(LONGEST) if item.nodeid.startswith(f"tests/{name}")), len(LONGEST))
