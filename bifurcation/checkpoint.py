@@ -125,7 +125,8 @@ class Checkpoint:
             states.append(State(u, np.array(data[part]["s"], dtype=float), data[part]["p"]))
         self.step = data["step"]
         record = data["branch"]
-        self._encoded_points = [io.dumps(point) for point in record["points"]]
+        if self.comm.rank == 0:  # the rank that writes the manifest
+            self._encoded_points = [io.dumps(point) for point in record["points"]]
         self._kept = list(data["branch_point_states"])
         record["branch_point_states"] = [self._load_branch_point(system, index, scalars)
                                          for index, scalars in enumerate(self._kept)]

@@ -31,7 +31,7 @@ def cluster():
     star = binodal(params, GAMMA)
     xi = gas_decay_length(params, GAMMA)
     # up to f = 0.85, not 0.97: the fit window's clusters (a gap of 5 xi to the wall) lie below f = 0.81,
-    # and the points, folds and window below 0.85 are those of the run to 0.97 (41 s, now 26 s)
+    # and the points, folds and window below 0.85 are those of the run to 0.97, at two thirds of its cost
     result = centred_cluster(params, 80.0, 160, 1, GAMMA, radius=20.0, max_steps=80, bounds=(0.5, 0.85))
     return result, float(star.P[0]), xi
 
