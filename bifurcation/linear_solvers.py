@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Protocol, Sequence
@@ -59,6 +60,8 @@ log = logging.getLogger(__name__)
 DENSE_LIMIT = 64  # serial field sizes up to this are solved as one dense bordered system
 STRATEGIES = ("direct", "bordering", "krylov")
 PRECONDITIONERS = ("hypre", "gamg")
+REUSE_MAX_ITERATIONS = 10  # GMRES iterations on a reused factorisation before it is made afresh
+REUSE_RTOL = 1e-14  # GMRES on a reused factorisation: as close to a fresh LU's backward error as GMRES gets
 WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation counts as failed
 
 # MUMPS's settings for bordered matrices (ICNTL/CNTL number: value), the one place they are set.
@@ -113,6 +116,13 @@ class LinearSolverSettings:
                      that system again by the direct strategy if its factorisation fits in memory,
                      else by the same strategy with GAMG in place of BoomerAMG; logged and counted
                      (counts["fallbacks"], of which counts["fallbacks_gamg"] by GAMG); default True
+    reuse_factor     direct: keep M's last factorisation across `factor` calls as the preconditioner
+                     of GMRES on the current M, and factorise again only when the solves since the
+                     last factorisation have taken more than `reuse_budget` GMRES iterations beyond
+                     one each, or a solve does not converge (`DirectSolver`); default False (every
+                     `factor` factorises)
+    reuse_budget     with reuse_factor: those extra iterations, about what a factorisation costs in
+                     solves (default 8)
     """
 
     strategy: str = "direct"
@@ -123,6 +133,8 @@ class LinearSolverSettings:
     shift: float = 1e-4
     preconditioner: str = "hypre"
     fallback: bool = True
+    reuse_factor: bool = False
+    reuse_budget: int = 8
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -134,6 +146,8 @@ class LinearSolverSettings:
         if self.preconditioner not in PRECONDITIONERS:
             raise InputError(f"linear solver preconditioner {self.preconditioner!r} must be one of "
                              f"{', '.join(PRECONDITIONERS)}")
+        if int(self.reuse_budget) < 0:
+            raise InputError(f"linear solver setting reuse_budget = {self.reuse_budget!r} must be >= 0")
         if int(self.max_iterations) < 1 or int(self.max_refinements) < 0:
             raise InputError(f"linear solver max_iterations = {self.max_iterations!r} must be >= 1 and "
                              f"max_refinements = {self.max_refinements!r} >= 0")
@@ -318,11 +332,24 @@ def _reason(ksp: PETSc.KSP) -> str:
 
 class DirectSolver:
     """M factorised whole by an LU that pivots (MUMPS with MUMPS_CONTROLS, KLU, PETSc), or densely
-    by LAPACK for serial systems of at most DENSE_LIMIT field dofs."""
+    by LAPACK for serial systems of at most DENSE_LIMIT field dofs.
+
+    With `settings.reuse_factor` a `factor` call updates M's values but keeps the last
+    factorisation, and solves run right-preconditioned GMRES on the current M with it, down to the
+    relative residual of that factorisation's own last solve (at least REUSE_RTOL): along a branch
+    M changes little from one Newton iterate and one point to the next, and a numeric
+    factorisation costs many solves (a 2D P2 quarter-disk, 94046 unknowns: 1.29 s against
+    0.059 s). M is factorised afresh at the next `factor` once the solves since the last
+    factorisation have taken more than `settings.reuse_budget` iterations beyond one each, and at
+    once, inside the solve, when GMRES's rate cannot reach its tolerance within
+    REUSE_MAX_ITERATIONS. Every decision follows iteration counts, never timings, so that a run
+    repeats exactly. Newton still sees the exact Jacobian: only the linear solve is iterative.
+    counts["factorisations"] counts the numeric factorisations, counts["reused_solves"] the
+    solves done on an earlier M's; a factorisation made inside a solve counts as factor time."""
 
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):
-        self.J, self.k, self.prefix = J, k, prefix
+        self.J, self.k, self.prefix, self.settings = J, k, prefix, settings
         self.counts, self.seconds = counts, seconds
         comm = J.getComm()
         self.dense = comm.size == 1 and J.getSize()[0] <= DENSE_LIMIT
@@ -336,11 +363,29 @@ class DirectSolver:
         if "pc_factor_mat_ordering_type" in choice:
             pc.setFactorOrdering(choice["pc_factor_mat_ordering_type"])
         self.ksp.setFromOptions()
+        self.reuse = settings.reuse_factor and not self.dense
+        self._gmres = None  # reuse: GMRES on the current M, preconditioned by self.ksp's factorisation
+        if self.reuse:
+            self._gmres = PETSc.KSP().create(comm)
+            self._gmres.setOptionsPrefix(prefix + "reuse_")
+            self._gmres.setType("gmres")
+            self._gmres.setPC(pc)
+            self._gmres.setPCSide(PETSc.PC.Side.RIGHT)
+            self._gmres.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+            self._gmres.setTolerances(rtol=REUSE_RTOL, atol=0.0, max_it=REUSE_MAX_ITERATIONS)
+            self._gmres.setConvergenceTest(self._reuse_test)
+            self._gmres.setFromOptions()
         self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
         self._M = self._rhs = self._out = None
         self._failed = False
         self._workspace: int | None = None  # ICNTL(14) after a workspace retry (this solver's only)
         self._configured = False  # the factor matrix has its controls (False again after a reset)
+        self._factorised = False  # reuse: a factorisation exists to be reused
+        self._stale = False  # reuse: the factorisation is of an earlier M
+        self._refresh = False  # reuse: factorise afresh at the next factor call
+        self._extra_iterations = 0  # reuse: GMRES iterations beyond one per solve since the last factorisation
+        self._floor = REUSE_RTOL  # reuse: the relative residual of the fresh factorisation's last solve
+        self._initial_norm = 0.0  # reuse: the residual norm GMRES started from
 
     def _set_up(self) -> None:
         """ksp.setUp(), with MUMPS_CONTROLS (and a retry's workspace) on a new factor matrix.
@@ -396,14 +441,32 @@ class DirectSolver:
                 self.ksp.reset()
                 self._failed = False
                 self._configured = False
+                self._factorised = False
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
-            try:
-                self._set_up()
-            except PETSc.Error as error:
-                self._failed = True
-                raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
+            if self.reuse:
+                self._gmres.setOperators(self.matrix.mat)
+            if self.reuse and self._factorised and not self._refresh:
+                self._stale = True
+            else:
+                self._factorise()
         self.counts["factor"] += 1
         self.seconds["factor"] += time.perf_counter() - started
+
+    def _factorise(self) -> float:
+        """The numeric factorisation of M's current values (with reuse: kept for later M's); its seconds."""
+        started = time.perf_counter()
+        self.ksp.getPC().setReusePreconditioner(False)
+        try:
+            self._set_up()
+        except PETSc.Error as error:
+            self._failed = True
+            raise np.linalg.LinAlgError(f"factorisation of the bordered matrix failed (PETSc error {error.ierr})") from None
+        self.counts["factorisations"] = self.counts.get("factorisations", 0) + 1
+        if self.reuse:
+            self.ksp.getPC().setReusePreconditioner(True)
+            self._factorised, self._stale, self._refresh = True, False, False
+            self._extra_iterations = 0
+        return time.perf_counter() - started
 
     def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
         """(x, y) for the right-hand side (f, g), with M^T if `transpose`; x is a new Vec like f."""
@@ -420,11 +483,19 @@ class DirectSolver:
             y = xy[n:]
         else:
             self.matrix.join(f, g, self._rhs)
-            for _ in range(WORKSPACE_RETRIES + 1):
-                (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
-                reason = self.ksp.getConvergedReason()
-                if reason >= 0 or not self._more_workspace():
-                    break
+            reason = 0
+            if self._stale and not self._reused_solve(transpose):
+                factorising = self._factorise()
+                self.seconds["factor"] += factorising
+                started += factorising
+            if not self._stale:
+                for _ in range(WORKSPACE_RETRIES + 1):
+                    (self.ksp.solveTranspose if transpose else self.ksp.solve)(self._rhs, self._out)
+                    reason = self.ksp.getConvergedReason()
+                    if reason >= 0 or not self._more_workspace():
+                        break
+                if self.reuse and reason >= 0:
+                    self._floor = max(REUSE_RTOL, self._relative_residual(transpose))
             if reason < 0:
                 self._failed = True
                 raise np.linalg.LinAlgError(f"bordered solve failed (KSP reason {reason})")
@@ -432,6 +503,46 @@ class DirectSolver:
         self.counts["solve"] += 1
         self.seconds["solve"] += time.perf_counter() - started
         return x, y
+
+    def _reuse_test(self, ksp: PETSc.KSP, iteration: int, norm: float):
+        """GMRES's test on a reused factorisation: converged at the fresh factorisation's relative
+        residual; given up as soon as the rate so far cannot reach it in REUSE_MAX_ITERATIONS (where
+        M has moved too far from the factorised one, a new factorisation is cheaper than waiting)."""
+        reasons = PETSc.KSP.ConvergedReason
+        if iteration == 0:
+            self._initial_norm = norm
+            return reasons.CONVERGED_ATOL if norm == 0 else reasons.ITERATING
+        target = self._floor * self._initial_norm
+        if norm <= target:
+            return reasons.CONVERGED_RTOL
+        rate = (norm / self._initial_norm) ** (1.0 / iteration)
+        if iteration >= REUSE_MAX_ITERATIONS or (iteration >= 2 and (
+                rate >= 1.0 or iteration + math.log(target / norm) / math.log(rate) > REUSE_MAX_ITERATIONS)):
+            return reasons.DIVERGED_MAX_IT
+        return reasons.ITERATING
+
+    def _reused_solve(self, transpose: bool) -> bool:
+        """GMRES on M (M^T) with the stale factorisation to the fresh one's residual; False if it
+        did not converge (then nothing is counted as reused but its iterations)."""
+        (self._gmres.solveTranspose if transpose else self._gmres.solve)(self._rhs, self._out)
+        _count_iterations(self.counts, self._gmres)
+        if self._gmres.getConvergedReason() < 0:
+            log.debug("GMRES on a reused factorisation: %s; factorising afresh", _reason(self._gmres))
+            return False
+        self.counts["reused_solves"] = self.counts.get("reused_solves", 0) + 1
+        self._extra_iterations += max(self._gmres.getIterationNumber() - 1, 0)
+        self._refresh = self._extra_iterations > self.settings.reuse_budget
+        return True
+
+    def _relative_residual(self, transpose: bool) -> float:
+        """||rhs - M out|| / ||rhs|| (M^T if transpose)."""
+        r = self._rhs.duplicate()
+        (self.matrix.mat.multTranspose if transpose else self.matrix.mat.mult)(self._out, r)
+        r.aypx(-1.0, self._rhs)
+        size = self._rhs.norm()
+        relative = r.norm() / size if size > 0 else 0.0
+        r.destroy()
+        return relative
 
     def _more_workspace(self) -> bool:
         """After a failed factorisation: if MUMPS ran out of workspace (INFOG(1) = -8 or -9: its
@@ -455,6 +566,8 @@ class DirectSolver:
 
     def destroy(self) -> None:
         self.ksp.destroy()
+        if self._gmres is not None:
+            self._gmres.destroy()
         if self.matrix is not None:
             self.matrix.destroy()
             for vec in (self._rhs, self._out):

@@ -33,6 +33,7 @@ from petsc4py import PETSc
 from bifurcation.continuation import continuation
 from bifurcation.errors import ConvergenceError
 from bifurcation.events import Fold
+from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import State, global_scalar, load_field
 from bifurcation.switching import ConfirmedStability
 from forms import phase_separated as ps
@@ -56,6 +57,8 @@ class RoundCluster:
     seconds: float
     newton_iterations: int
     unknowns: int
+    counts: dict  # the two continuations' solver counts, summed (assemblies, factorisations, solves, ...)
+    timings: dict  # and their seconds inside dolfinx/PETSc (assemble, factor, solve)
 
 
 def equimolar_radius(radius: float, f, f_gas):
@@ -117,7 +120,8 @@ def cluster_guess(model, radius: float, front: FlatFront) -> State:
 
 def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree: int, gamma: float,
                     radius: float, bounds: tuple[float, float] = (0.5, 0.97), max_steps: int = 200,
-                    stability: bool = False, front: FlatFront | None = None) -> RoundCluster:
+                    stability: bool = False, front: FlatFront | None = None,
+                    linear_solver: LinearSolverSettings | None = None) -> RoundCluster:
     """The branch of centred round clusters on the quarter-disk of this diameter, through the state
     with a cluster of about `radius`: that state by Newton at fixed f from `cluster_guess` (the 1D
     front bent round, `front`, computed here if not given; the f of the guess), then continued in
@@ -144,12 +148,14 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
                                "start from a larger radius")
     a = diameter / 2
     halves, folds, iterations = [], [], 0
+    counts, timings = {}, {}
     for direction in (-1, 1):
         load_field(model.problem, state.u, state.s)
         model.problem.set_parameter("f", state.p)
         centres: list[float] = []
         solver = ConfirmedStability(model.problem, ps.STABILITY) if stability else None
-        settings = replace(ps.CONTINUATION, direction=direction, max_steps=max_steps)
+        settings = replace(ps.CONTINUATION, direction=direction, max_steps=max_steps,
+                           linear_solver=linear_solver or ps.CONTINUATION.linear_solver)
         try:
             branch = continuation(model.problem, "f", bounds, settings, events=[Fold()], stability=solver,
                                   on_point=lambda system, point, x: centres.append(centre(x.u)))
@@ -166,11 +172,15 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
         halves.append(rows[::-1] if direction < 0 else rows[1:])
         folds += [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
         iterations += sum(p.newton_iterations for p in branch.points)
+        for total, part in ((counts, branch.counts), (timings, branch.seconds)):
+            for key, value in part.items():
+                if key != "total":
+                    total[key] = total.get(key, 0) + value
     log.info("quarter-disk of diameter %g, %d cells, P%d (%d unknowns): centred clusters from f = %.6g to %.6g, %d folds",
              diameter, cells, degree, model.problem.size() + 1, min(r["f"] for r in halves[0]),
              max(r["f"] for r in halves[1]), len(folds))
     return RoundCluster(domain, {"f": f_guess, "radius": radius}, halves[0] + halves[1], folds,
-                        time.perf_counter() - started, iterations, model.problem.size() + 1)
+                        time.perf_counter() - started, iterations, model.problem.size() + 1, counts, timings)
 
 
 def formed(rows: list[dict]) -> list[dict]:

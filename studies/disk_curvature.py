@@ -22,6 +22,7 @@ import sys
 import numpy as np
 
 from bifurcation.errors import ConvergenceError
+from bifurcation.linear_solvers import LinearSolverSettings
 from forms.area_rule import binodal
 from forms.parameters import preset
 from forms.round_cluster import centred_cluster, curvature_fit, fit_window, flat_front, formed
@@ -30,6 +31,9 @@ from studies._common import run_study
 
 GAMMA = 0.9
 CELLS_PER_DIAMETER = 2
+# A factorisation of the 2D P2 bordered matrix costs some 20 solves at 1e5 unknowns: the corrector
+# keeps it across iterates and points (GMRES on the current matrix, the same branch to round-off)
+LINEAR_SOLVER = LinearSolverSettings(reuse_factor=True, reuse_budget=16)
 log = logging.getLogger(__name__)
 
 
@@ -47,7 +51,7 @@ def compute(points: int) -> dict:
     for diameter, degree in cases:
         try:
             cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA,
-                                      radius=0.5 * diameter / 2, front=front)
+                                      radius=0.5 * diameter / 2, front=front, linear_solver=LINEAR_SOLVER)
         except ConvergenceError as error:
             log.info("D = %g, P%d: %s", diameter, degree, error)
             data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})
@@ -62,13 +66,14 @@ def compute(points: int) -> dict:
             fits.append({**fit, "R_range": [min(R), max(R)]})
             log.info("D = %g, P%d, R_c in [%.1f, %.1f] (%d points): P_inf - P* = %.3e, c_1 = %.4f", diameter, degree,
                      min(R), max(R), len(R), fit["P_inf_minus_P_star"], fit["coefficients"][0])
-        log.info("D = %g, P%d, %d unknowns: %d points, %d Newton iterations, %.1f s (%.2f s per point)", diameter, degree,
-                 cluster.unknowns, len(cluster.rows), cluster.newton_iterations, cluster.seconds,
-                 cluster.seconds / len(cluster.rows))
+        log.info("D = %g, P%d, %d unknowns: %d points, %d Newton iterations, %d factorisations, %.1f s (%.2f s per "
+                 "point)", diameter, degree, cluster.unknowns, len(cluster.rows), cluster.newton_iterations,
+                 cluster.counts.get("factorisations", 0), cluster.seconds, cluster.seconds / len(cluster.rows))
         data["cases"].append({"diameter": diameter, "degree": degree, "cells": cluster.domain.cells,
                               "start": cluster.start, "folds": cluster.folds, "rows": cluster.rows, "fits": fits,
                               "seconds": cluster.seconds, "newton_iterations": cluster.newton_iterations,
-                              "unknowns": cluster.unknowns, "seconds_per_point": cluster.seconds / len(cluster.rows)})
+                              "unknowns": cluster.unknowns, "seconds_per_point": cluster.seconds / len(cluster.rows),
+                              "counts": cluster.counts, "timings": cluster.timings})
     return data
 
 

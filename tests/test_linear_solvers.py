@@ -22,13 +22,16 @@ from studies.bratu import bratu_problem
 from studies.neumann_bratu import neumann_bratu_problem
 
 LAMBDA_C = 3.513830719125161  # 1D Bratu's fold, exact
-STRATEGIES = ["direct", "bordering", "krylov"]
+# "reused": the direct strategy keeping its factorisation across factor calls (GMRES on the new M)
+STRATEGIES = ["direct", "reused", "bordering", "krylov"]
 # the iterative strategies refined to round-off: cond(M) ~ 1.6e4 here, so 1e-10 in the solution
 # needs a backward error of ~1e-15
 TIGHT = {"rtol": 2e-13, "max_refinements": 20}
 
 
 def _settings(strategy: str) -> LinearSolverSettings:
+    if strategy == "reused":
+        return LinearSolverSettings("direct", reuse_factor=True)
     return LinearSolverSettings(strategy, **({} if strategy == "direct" else TIGHT))
 
 
@@ -76,11 +79,13 @@ def test_transposed_and_plain_solves_alternate_and_survive_a_new_factorisation(s
         system.jacobian()
         s = Bordered(system)
         M, rhs = s.dense()
+    if strategy == "reused":  # lambda = 1.5 solved on lambda = 1's factorisation
+        assert system.counts["factorisations"] == 1 and system.counts["reused_solves"] == 3
     system.destroy()
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize("strategy", ["bordering", "krylov"])
+@pytest.mark.parametrize("strategy", ["reused", "bordering", "krylov"])
 def test_regular_field_block_and_a_new_state(strategy):
     # lambda = 1 (J regular, indefinite), then J at another state with another row and
     # right-hand side: each solve against its own dense matrix
@@ -94,6 +99,24 @@ def test_regular_field_block_and_a_new_state(strategy):
         out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
         M, rhs = s.dense()
         assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    system.destroy()
+
+
+@pytest.mark.mpi
+def test_a_reused_factorisation_too_far_from_M_is_made_afresh():
+    # lambda = 1 factorised, then M at lambda = 3.4 with another state: GMRES on the old factors
+    # gives up (its rate cannot reach the fresh factorisation's residual in time), M is factorised
+    # afresh inside the same solve, and the result is still M's dense solution
+    system, s = _assembled("reused", cells=150, lam=1.0)
+    system.solve(s.row, s.f, s.g[:-1], s.g[-1]).destroy()
+    system.problem.set_parameter("lambda", 3.4)
+    system.problem.u.interpolate(lambda x: 2.0 * np.sin(np.pi * x[0]) ** 2)
+    system.jacobian()
+    s = Bordered(system, seed=3)
+    out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+    M, rhs = s.dense()
+    assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+    assert system.counts["factorisations"] == 2 and system.counts.get("reused_solves", 0) == 0
     system.destroy()
 
 
@@ -226,7 +249,7 @@ def test_a_user_preconditioner_under_the_prefix_is_used():
 
 
 @pytest.mark.parametrize("bad", [{"strategy": "iterative"}, {"rtol": 0.0}, {"rtol": 2.0}, {"max_iterations": 0},
-                                 {"preconditioner": "ilu"}])
+                                 {"preconditioner": "ilu"}, {"reuse_budget": -1}])
 def test_bad_settings_name_the_setting(bad):
     name = next(iter(bad))
     with pytest.raises(InputError, match=name):
@@ -235,21 +258,26 @@ def test_bad_settings_name_the_setting(bad):
 
 def test_every_strategy_finds_the_same_bratu_fold():
     # serial only: 70 s on two oversubscribed ranks
-    folds = {}
+    folds, factorisations = {}, {}
     for strategy in STRATEGIES:
-        settings = ContinuationSettings(step=0.2, linear_solver=LinearSolverSettings(strategy))
+        settings = ContinuationSettings(step=0.2, linear_solver=replace(_settings(strategy), rtol=1e-12,
+                                                                        max_refinements=10))
         branch = continuation(bratu_problem(100, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()])
         folds[strategy] = branch.events_of("fold")[0].value
         # every Krylov iteration is reported at the point it led to: none with the direct strategy
         per_point = [point.krylov_iterations for point in branch.points]
         if strategy == "direct":
             assert not any(per_point) and "krylov_iterations" not in branch.counts
+        elif strategy == "reused":
+            assert sum(per_point) == branch.counts["krylov_iterations"] > 0
         else:
             assert all(n > 0 for n in per_point[1:])
             assert 0 < sum(per_point) <= branch.counts["krylov_iterations"]
+        factorisations[strategy] = branch.counts.get("factorisations")
     assert abs(folds["direct"] - LAMBDA_C) < 2e-3  # P1 on 100 cells: h^2 error ~ 7e-4
-    for strategy in ("bordering", "krylov"):
+    for strategy in ("reused", "bordering", "krylov"):
         assert abs(folds[strategy] - folds["direct"]) < 1e-9 * LAMBDA_C
+    assert factorisations["reused"] < factorisations["direct"] / 2
 
 
 @pytest.mark.mpi

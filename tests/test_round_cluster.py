@@ -6,6 +6,7 @@ import pytest
 
 from forms.area_rule import binodal
 from forms.parameters import preset
+from bifurcation.linear_solvers import LinearSolverSettings
 from forms.round_cluster import centred_cluster, curvature_fit, equimolar_radius, fit_window
 from forms.phase_separated import gas_decay_length
 
@@ -77,3 +78,19 @@ def test_a_centred_cluster_is_entered_and_continued_on_every_rank_count():
     assert len(result.rows) >= 6
     for row in result.rows:
         assert row["eps_centre"] <= (1 + 1e-9) * row["eps_min"] < 1e-6 and row["p"] > P_star
+
+
+def test_a_reused_factorisation_follows_the_same_branch_with_fewer_factorisations(cluster):
+    # the corrector keeping its factorisation (GMRES on the current matrix) against the module's
+    # branch, factorised at every iterate: the same points to round-off, a fraction of the
+    # factorisations (the solver under MPI: tests/test_linear_solvers.py)
+    direct, _, _ = cluster
+    reused = centred_cluster(preset("fig3"), 80.0, 160, 1, GAMMA, radius=20.0, max_steps=6, bounds=(0.5, 0.85),
+                             linear_solver=LinearSolverSettings(reuse_factor=True, reuse_budget=16))
+    assert len(reused.rows) >= 12
+    for row in reused.rows:
+        same = [other for other in direct.rows if abs(other["f"] - row["f"]) < 1e-9]
+        assert len(same) == 1 and abs(same[0]["p"] - row["p"]) < 1e-9 * row["p"]
+    assert reused.counts["reused_solves"] > 0 and "reused_solves" not in direct.counts
+    assert direct.counts["factorisations"] == direct.counts["factor"]
+    assert reused.counts["factorisations"] < 0.6 * reused.counts["factor"]
