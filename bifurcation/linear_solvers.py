@@ -372,7 +372,7 @@ class DirectSolver:
             self._gmres.setPC(pc)
             self._gmres.setPCSide(PETSc.PC.Side.RIGHT)
             self._gmres.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
-            self._gmres.setTolerances(rtol=REUSE_RTOL, atol=0.0, max_it=REUSE_MAX_ITERATIONS)
+            self._gmres.setTolerances(max_it=REUSE_MAX_ITERATIONS)  # the tolerance is `_reuse_test`'s
             self._gmres.setConvergenceTest(self._reuse_test)
             self._gmres.setFromOptions()
         self.matrix: BorderedMatrix | None = None  # created at the first factorisation: some systems never solve
@@ -382,7 +382,6 @@ class DirectSolver:
         self._configured = False  # the factor matrix has its controls (False again after a reset)
         self._factorised = False  # reuse: a factorisation exists to be reused
         self._stale = False  # reuse: the factorisation is of an earlier M
-        self._refresh = False  # reuse: factorise afresh at the next factor call
         self._extra_iterations = 0  # reuse: GMRES iterations beyond one per solve since the last factorisation
         self._floor = REUSE_RTOL  # reuse: the relative residual of the fresh factorisation's last solve
         self._initial_norm = 0.0  # reuse: the residual norm GMRES started from
@@ -445,7 +444,7 @@ class DirectSolver:
             self.ksp.setOperators(self.matrix.update(self.J, cols, rows, D))
             if self.reuse:
                 self._gmres.setOperators(self.matrix.mat)
-            if self.reuse and self._factorised and not self._refresh:
+            if self.reuse and self._factorised and self._extra_iterations <= self.settings.reuse_budget:
                 self._stale = True
             else:
                 self._factorise()
@@ -464,8 +463,7 @@ class DirectSolver:
         self.counts["factorisations"] = self.counts.get("factorisations", 0) + 1
         if self.reuse:
             self.ksp.getPC().setReusePreconditioner(True)
-            self._factorised, self._stale, self._refresh = True, False, False
-            self._extra_iterations = 0
+            self._factorised, self._stale, self._extra_iterations = True, False, 0
         return time.perf_counter() - started
 
     def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
@@ -515,9 +513,9 @@ class DirectSolver:
         target = self._floor * self._initial_norm
         if norm <= target:
             return reasons.CONVERGED_RTOL
-        rate = (norm / self._initial_norm) ** (1.0 / iteration)
-        if iteration >= REUSE_MAX_ITERATIONS or (iteration >= 2 and (
-                rate >= 1.0 or iteration + math.log(target / norm) / math.log(rate) > REUSE_MAX_ITERATIONS)):
+        rate = (norm / self._initial_norm) ** (1.0 / iteration)  # the KSP's max_it stops it at REUSE_MAX_ITERATIONS
+        if iteration >= 2 and (rate >= 1.0 or
+                               iteration + math.log(target / norm) / math.log(rate) > REUSE_MAX_ITERATIONS):
             return reasons.DIVERGED_MAX_IT
         return reasons.ITERATING
 
@@ -531,7 +529,6 @@ class DirectSolver:
             return False
         self.counts["reused_solves"] = self.counts.get("reused_solves", 0) + 1
         self._extra_iterations += max(self._gmres.getIterationNumber() - 1, 0)
-        self._refresh = self._extra_iterations > self.settings.reuse_budget
         return True
 
     def _relative_residual(self, transpose: bool) -> float:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -148,7 +149,7 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
                                "start from a larger radius")
     a = diameter / 2
     halves, folds, iterations = [], [], 0
-    counts, timings = {}, {}
+    counts, timings = Counter(), Counter()
     for direction in (-1, 1):
         load_field(model.problem, state.u, state.s)
         model.problem.set_parameter("f", state.p)
@@ -172,15 +173,14 @@ def centred_cluster(params: ModelParameters, diameter: float, cells: int, degree
         halves.append(rows[::-1] if direction < 0 else rows[1:])
         folds += [{"f": e.value, "p": e.record["functionals"]["p"]} for e in branch.events_of("fold")]
         iterations += sum(p.newton_iterations for p in branch.points)
-        for total, part in ((counts, branch.counts), (timings, branch.seconds)):
-            for key, value in part.items():
-                if key != "total":
-                    total[key] = total.get(key, 0) + value
+        counts.update(branch.counts)
+        timings.update({key: value for key, value in branch.seconds.items() if key != "total"})
     log.info("quarter-disk of diameter %g, %d cells, P%d (%d unknowns): centred clusters from f = %.6g to %.6g, %d folds",
              diameter, cells, degree, model.problem.size() + 1, min(r["f"] for r in halves[0]),
              max(r["f"] for r in halves[1]), len(folds))
     return RoundCluster(domain, {"f": f_guess, "radius": radius}, halves[0] + halves[1], folds,
-                        time.perf_counter() - started, iterations, model.problem.size() + 1, counts, timings)
+                        time.perf_counter() - started, iterations, model.problem.size() + 1, dict(counts),
+                        dict(timings))
 
 
 def formed(rows: list[dict]) -> list[dict]:

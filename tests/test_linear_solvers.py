@@ -29,10 +29,10 @@ STRATEGIES = ["direct", "reused", "bordering", "krylov"]
 TIGHT = {"rtol": 2e-13, "max_refinements": 20}
 
 
-def _settings(strategy: str) -> LinearSolverSettings:
+def _settings(strategy: str, tight: bool = True) -> LinearSolverSettings:
     if strategy == "reused":
         return LinearSolverSettings("direct", reuse_factor=True)
-    return LinearSolverSettings(strategy, **({} if strategy == "direct" else TIGHT))
+    return LinearSolverSettings(strategy, **(TIGHT if tight and strategy != "direct" else {}))
 
 
 def _assembled(strategy, cells=200, lam=0.0, prefix="bif_test_seam_"):
@@ -260,8 +260,7 @@ def test_every_strategy_finds_the_same_bratu_fold():
     # serial only: 70 s on two oversubscribed ranks
     folds, factorisations = {}, {}
     for strategy in STRATEGIES:
-        settings = ContinuationSettings(step=0.2, linear_solver=replace(_settings(strategy), rtol=1e-12,
-                                                                        max_refinements=10))
+        settings = ContinuationSettings(step=0.2, linear_solver=_settings(strategy, tight=False))
         branch = continuation(bratu_problem(100, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()])
         folds[strategy] = branch.events_of("fold")[0].value
         # every Krylov iteration is reported at the point it led to: none with the direct strategy
