@@ -23,9 +23,11 @@ bordering  a KSP on J alone (default GMRES preconditioned by hypre BoomerAMG) in
                y = S^{-1}(g - C^T q),   x = q - Z y,   q = Jw^{-1}(f + B W g).
            The KSP's operator is Jw (a shell: J's product plus k rank-one terms) and its
            preconditioner is built from J, so any PETSc preconditioner for J applies.
-krylov     a KSP on the whole assembled M: FGMRES with PCFIELDSPLIT, the Schur factorisation
-           over (field, border), hypre BoomerAMG on the J block and GMRES on the k x k Schur
-           complement; refined on M's true residual like `bordering`.
+krylov     a KSP on the whole assembled M: FGMRES with PCFIELDSPLIT, the full Schur factorisation
+           over (field, border), hypre BoomerAMG (P) on the J block and, for the k x k Schur block,
+           S = D - C^T P^{-1} B computed once per factorisation (k applications of P) and solved
+           directly: the split then applies [P B; C^T D]^{-1} exactly, two applications of P per
+           iteration; refined on M's true residual like `bordering`.
 
 PETSc options: each solver's KSP has the options prefix it is given (`bif_corrector_` for the
 continuation corrector, `bif_fold_` for fold curves), so `-bif_corrector_ksp_type ...`,
@@ -795,8 +797,9 @@ class BorderingSolver(_Refined):
 
 class KrylovSolver(_Refined):
     """FGMRES on the assembled M with a Schur field split over (field, border): hypre on J's
-    block, GMRES on the k x k Schur complement; refined on M's true residual. The transposed
-    system is solved with M^T assembled (PCFIELDSPLIT has no transposed Schur application)."""
+    block, the k x k Schur complement of that preconditioner solved directly; refined on M's true
+    residual. The transposed system is solved with M^T assembled (PCFIELDSPLIT has no transposed
+    Schur application)."""
 
     name = "krylov"
 
@@ -807,6 +810,7 @@ class KrylovSolver(_Refined):
         self.matrix: BorderedMatrix | None = None
         self._ksp = {}  # transpose: KSP
         self._transposed = None  # M^T
+        self._schur_matrix = {}  # transpose: the k x k Schur complement of the preconditioner
         self.ksp = self._make_ksp()
 
     def _make_ksp(self) -> PETSc.KSP:
@@ -818,8 +822,11 @@ class KrylovSolver(_Refined):
         pc = ksp.getPC()
         pc.setType("fieldsplit")
         pc.setFieldSplitType(PETSc.PC.CompositeType.SCHUR)
+        # FULL applies J's preconditioner twice per iteration; LOWER (-<prefix>pc_fieldsplit_schur_fact_type
+        # lower) once, but where J is indefinite its GMRES failed where FULL's did not
         pc.setFieldSplitSchurFactType(PETSc.PC.SchurFactType.FULL)
-        pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.A11)
+        # a placeholder until `_schur_of_preconditioner` sets the exact one after each set-up
+        pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.SELFP)
         ksp.setFromOptions()
         return ksp
 
@@ -836,12 +843,40 @@ class KrylovSolver(_Refined):
         block, schur = pc.getFieldSplitSubKSP()
         block.setType("preonly")
         block.getPC().setType(_amg(self.settings))
-        schur.setType("gmres")
-        schur.getPC().setType("none")
-        schur.setTolerances(rtol=1e-14, atol=0.0, max_it=10 * self.k)
+        schur.setType("preonly")
+        schur.getPC().setType("redundant")
         for sub in (block, schur):
             sub.setFromOptions()
         ksp.setUp()
+
+    def _schur_of_preconditioner(self, ksp: PETSc.KSP, transpose: bool) -> None:
+        """S = D - C^T P^{-1} B with P^{-1} the field block's preconditioner (k applications), as the
+        Schur block's preconditioning matrix: the split then applies [P B; C^T D]^{-1} exactly, which
+        differs from M^{-1} only where P differs from J, so the borders add no iterations."""
+        B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
+        D = self.D.T if transpose else self.D
+        block, schur = ksp.getPC().getFieldSplitSubKSP()
+        z = B[0].duplicate()
+        S = np.array(D, dtype=float)
+        for j, col in enumerate(B):
+            block.getPC().apply(col, z)
+            for i, row in enumerate(C):
+                S[i, j] -= row.dot(z)
+        z.destroy()
+        k_local = self.matrix.k_local
+        if self._schur_matrix.get(transpose) is None:
+            mat = PETSc.Mat().createAIJ(((k_local, self.k), (k_local, self.k)), nnz=(k_local and self.k, 0),
+                                        comm=self.comm)
+            mat.setUp()
+            self._schur_matrix[transpose] = mat
+        mat = self._schur_matrix[transpose]
+        if k_local:  # the Schur block's k rows are the rank's that owns the borders
+            indices = np.arange(self.k, dtype=PETSc.IntType)
+            mat.setValues(indices, indices, S.ravel(), addv=PETSc.InsertMode.INSERT_VALUES)
+        mat.assemble()
+        operator, _ = schur.getOperators()
+        schur.setOperators(operator, mat)
+        schur.setUp()
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
         started = time.perf_counter()
@@ -860,6 +895,7 @@ class KrylovSolver(_Refined):
                 self._ksp[False] = self.ksp
             else:
                 self.ksp.setUp()
+            self._schur_of_preconditioner(self.ksp, False)
         except PETSc.Error as error:
             raise np.linalg.LinAlgError(f"krylov: preconditioner set-up failed (PETSc error {error.ierr})") from None
         self.counts["factor"] += 1
@@ -873,6 +909,7 @@ class KrylovSolver(_Refined):
             ksp = self._make_ksp()
             ksp.setOperators(self._transposed)
             self._split(ksp)
+            self._schur_of_preconditioner(ksp, True)
             self._ksp[True] = ksp
         return self._ksp[transpose]
 
@@ -899,7 +936,7 @@ class KrylovSolver(_Refined):
     def destroy(self) -> None:
         for ksp in {id(k): k for k in (self.ksp, *self._ksp.values())}.values():
             ksp.destroy()
-        for obj in (self._transposed, self.matrix):
+        for obj in (self._transposed, self.matrix, *self._schur_matrix.values()):
             if obj is not None:
                 obj.destroy()
         for vec in (*self.cols, *self.rows):

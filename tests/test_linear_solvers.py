@@ -169,11 +169,12 @@ def test_an_iterative_solver_that_cannot_converge_says_so():
 
 @pytest.mark.parametrize("strategy", ["bordering", "krylov"])
 def test_a_failed_iterative_solve_falls_back_to_the_direct_one_and_counts_it(strategy):
-    # the same starved solver, with its fallback: the exactly singular Neumann system is solved
-    # directly, to the dense solve's accuracy, and the fallback is counted
+    # a solver starved to one Krylov iteration (krylov's split converges in three here), with its
+    # fallback: the exactly singular Neumann system is solved directly, to the dense solve's
+    # accuracy, and the fallback is counted
     problem = neumann_bratu_problem(300, comm=MPI.COMM_SELF)
     system = LinearSystem(problem, "lambda", prefix=f"bif_test_fallback_{strategy}_",
-                          solver_settings=LinearSolverSettings(strategy, max_iterations=3, max_refinements=0))
+                          solver_settings=LinearSolverSettings(strategy, max_iterations=1, max_refinements=0))
     system.residual()
     system.jacobian()
     s = Bordered(system)
@@ -303,3 +304,28 @@ def test_granular_state_next_to_its_first_branch_point_against_a_dense_solve(str
     out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
     assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
     system.destroy()
+
+
+@pytest.mark.mpi
+def test_krylov_applies_the_bordered_matrix_of_its_field_preconditioner_exactly():
+    # With an exact field preconditioner (an LU of J) the split's preconditioner is [J B; C^T D]^{-1}
+    # itself when its Schur block is the preconditioner's own complement D - C^T J^{-1} B: FGMRES then
+    # stops after one iteration, plain and transposed (an approximate Schur block takes more)
+    options = PETSc.Options()
+    prefix = "bif_test_exact_split_"
+    block = {"fieldsplit_0_pc_type": "lu", "fieldsplit_0_pc_factor_mat_solver_type": "mumps"}
+    for key, value in block.items():
+        options[prefix + key] = value
+    try:
+        system, s = _assembled("krylov", cells=150, lam=1.0, prefix=prefix)
+        M, rhs = s.dense()
+        out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+        assert _error(s, out.u, np.append(out.s, out.p), np.linalg.solve(M, rhs)) < 1e-10
+        assert system.counts["krylov_iterations"] == 1
+        x, y = system.solver.solve(s.f, s.g, transpose=True)
+        assert _error(s, x, y, np.linalg.solve(M.T, rhs)) < 1e-10
+        assert system.counts["krylov_iterations"] == 2
+        system.destroy()
+    finally:
+        for key in block:
+            options.delValue(prefix + key)
