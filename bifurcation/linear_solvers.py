@@ -64,6 +64,10 @@ STRATEGIES = ("direct", "bordering", "krylov")
 PRECONDITIONERS = ("hypre", "gamg")
 REUSE_MAX_ITERATIONS = 10  # GMRES iterations on a reused factorisation before it is made afresh
 REUSE_RTOL = 1e-14  # GMRES on a reused factorisation: as close to a fresh LU's backward error as GMRES gets
+RATE_TEST_FROM = 30  # Krylov iterations before an iterative strategy's solve may be given up for its rate
+# ... and only where that rate needs more than twice max_it: GMRES on an indefinite J can sit on a
+# plateau before it converges (at 3e4 unknowns, f = 0.85: 3e-4 from iteration 25 to 100, 5e-11 at 516)
+RATE_TEST_MARGIN = 2.0
 WORKSPACE_RETRIES = 3  # MUMPS workspace doublings tried before a factorisation counts as failed
 
 # MUMPS's settings for bordered matrices (ICNTL/CNTL number: value), the one place they are set.
@@ -328,7 +332,48 @@ def _count_iterations(counts: dict, ksp: PETSc.KSP) -> None:
     counts["krylov_iterations"] = counts.get("krylov_iterations", 0) + ksp.getIterationNumber()
 
 
+class _ProjectedRateTest:
+    """PETSc's default convergence test (zero initial guess: rtol relative to ||b||, atol, dtol),
+    which also gives up once RATE_TEST_FROM iterations have shown a rate that would reach the
+    tolerance only after RATE_TEST_MARGIN times max_it. An indefinite J deep in the unstable range
+    left FGMRES + BoomerAMG near its first residual for all of max_it (1000 iterations, 36 s at 1e5
+    unknowns, where the direct fallback takes 1.5 s)."""
+
+    def __init__(self):
+        self.gave_up = False
+        self._target = self._initial = 0.0
+
+    def __call__(self, ksp: PETSc.KSP, iteration: int, norm: float):
+        reasons = PETSc.KSP.ConvergedReason
+        rtol, atol, dtol, max_it = ksp.getTolerances()
+        if iteration == 0:
+            self.gave_up = False
+            self._initial, self._target = norm, max(rtol * norm, atol)
+        if not math.isfinite(norm):
+            return reasons.DIVERGED_NANORINF
+        if norm <= self._target:
+            return reasons.CONVERGED_ATOL if norm <= atol else reasons.CONVERGED_RTOL
+        if iteration > 0 and norm >= dtol * self._initial:
+            return reasons.DIVERGED_DTOL
+        if iteration >= RATE_TEST_FROM:
+            rate = (norm / self._initial) ** (1.0 / iteration)
+            if rate >= 1.0 or iteration + math.log(self._target / norm) / math.log(rate) > RATE_TEST_MARGIN * max_it:
+                self.gave_up = True
+                return reasons.DIVERGED_MAX_IT
+        return reasons.ITERATING
+
+
+def _with_rate_test(ksp: PETSc.KSP) -> PETSc.KSP:
+    ksp.setConvergenceTest(_ProjectedRateTest())
+    return ksp
+
+
 def _reason(ksp: PETSc.KSP) -> str:
+    test = ksp.getConvergenceTest()
+    test = test[0] if isinstance(test, tuple) else test
+    if isinstance(test, _ProjectedRateTest) and test.gave_up:
+        return (f"given up after {ksp.getIterationNumber()} iterations: at the rate so far the tolerance is "
+                f"out of reach of max_it = {ksp.getTolerances()[3]}")
     return f"KSP reason {ksp.getConvergedReason()} after {ksp.getIterationNumber()} iterations"
 
 
@@ -689,6 +734,7 @@ class BorderingSolver(_Refined):
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
         ksp.getPC().setType(_amg(self.settings))
         self._configure_ksp(ksp, self.settings)
+        _with_rate_test(ksp)
         ksp.setFromOptions()
         return ksp
 
@@ -827,6 +873,7 @@ class KrylovSolver(_Refined):
         pc.setFieldSplitSchurFactType(PETSc.PC.SchurFactType.FULL)
         # a placeholder until `_schur_of_preconditioner` sets the exact one after each set-up
         pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.SELFP)
+        _with_rate_test(ksp)
         ksp.setFromOptions()
         return ksp
 

@@ -329,3 +329,35 @@ def test_krylov_applies_the_bordered_matrix_of_its_field_preconditioner_exactly(
     finally:
         for key in block:
             options.delValue(prefix + key)
+
+
+def test_a_hopeless_krylov_solve_is_given_up_early_and_a_slow_one_is_not():
+    # the granular gas deep inside its spinodal (2D P1, f = 0.9): FGMRES with BoomerAMG makes no
+    # headway; its rate from iteration 30 on would need more than twice max_it = 1000, so it stops
+    # (with the plain test it ran all 1000) and says why. With GAMG it converges, in more than 30
+    # iterations: a slow solve that gets there is not stopped
+    from forms.parameters import preset
+    from forms.spatial import Domain, spatial_model
+
+    model = spatial_model(preset("fig3"), Domain(2, "rectangle", 30.0, None, 100, 1), 0.9, 0.9, comm=MPI.COMM_SELF)
+    for preconditioner in ("hypre", "gamg"):
+        system = LinearSystem(model.problem, "f", prefix=f"bif_test_rate_{preconditioner}_", solver_settings=
+                              LinearSolverSettings("krylov", fallback=False, preconditioner=preconditioner))
+        system.residual()
+        system.jacobian()
+        s = Bordered(system)
+        if preconditioner == "hypre":
+            with pytest.raises(np.linalg.LinAlgError, match="given up after .* out of reach of max_it = 1000"):
+                system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+            assert 30 <= system.counts["krylov_iterations"] <= 100  # a tenth of max_it
+        else:
+            reference = LinearSystem(model.problem, "f", prefix="bif_test_rate_direct_")
+            reference.residual()
+            reference.jacobian()
+            out = system.solve(s.row, s.f, s.g[:-1], s.g[-1])
+            exact = reference.solve(s.row, s.f, s.g[:-1], s.g[-1])
+            assert system.counts["krylov_iterations"] > 30
+            difference = out.copy().axpy(-1.0, exact)
+            assert system.norm(difference) < 1e-9 * system.norm(exact)
+            reference.destroy()
+        system.destroy()
