@@ -628,7 +628,11 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
     invert applies its inverse some 40 times per point, where a factorisation pays once (a 1D run,
     L = 50, 200 cells, f from 0.78 to 0.86 with its switched branches, beside the iterative
     corrector: 18 s with a direct eigen-analysis, 207 s with an iterative one at a higher load,
-    the same branch points, folds and counts)."""
+    the same branch points, folds and counts). Iterative, it is the krylov split: an eigen-solve
+    (nev = 6) of the 2D gas took 16.9 s with it against 33 s with bordering at 100,457 unknowns,
+    84.5 s against 168 s at 300,801 (`studies.bench_scaling --unknowns 1e5 --strategies bordering
+    krylov`, then 3e5, one rank, one run each, the same unstable counts); the corrector
+    keeps bordering, the faster there (6.3 s against 6.9 s per Newton iteration at 1e6 on 2 ranks)."""
     from bifurcation.linear_solvers import LinearSolverSettings
     from bifurcation.resources import memory_on_this_node
 
@@ -636,7 +640,9 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
     if choice == "auto":
         need, have = memory_on_this_node(domain.estimated_unknowns(), domain.nonzeros_per_row, comm)
         choice = "iterative" if have is not None and need > have else "direct"
-    return LinearSolverSettings("bordering" if choice == "iterative" else "direct")
+    if choice != "iterative":
+        return LinearSolverSettings("direct")
+    return LinearSolverSettings("krylov" if eigen else "bordering")
 
 
 def _marginal(params, settings: BranchesSettings) -> Callable:
