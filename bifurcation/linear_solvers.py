@@ -363,11 +363,6 @@ class _ProjectedRateTest:
         return reasons.ITERATING
 
 
-def _with_rate_test(ksp: PETSc.KSP) -> PETSc.KSP:
-    ksp.setConvergenceTest(_ProjectedRateTest())
-    return ksp
-
-
 def _reason(ksp: PETSc.KSP) -> str:
     test = ksp.getConvergenceTest()
     test = test[0] if isinstance(test, tuple) else test
@@ -734,7 +729,7 @@ class BorderingSolver(_Refined):
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
         ksp.getPC().setType(_amg(self.settings))
         self._configure_ksp(ksp, self.settings)
-        _with_rate_test(ksp)
+        ksp.setConvergenceTest(_ProjectedRateTest())
         ksp.setFromOptions()
         return ksp
 
@@ -873,7 +868,7 @@ class KrylovSolver(_Refined):
         pc.setFieldSplitSchurFactType(PETSc.PC.SchurFactType.FULL)
         # a placeholder until `_schur_of_preconditioner` sets the exact one after each set-up
         pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.SELFP)
-        _with_rate_test(ksp)
+        ksp.setConvergenceTest(_ProjectedRateTest())
         ksp.setFromOptions()
         return ksp
 
