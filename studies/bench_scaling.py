@@ -12,7 +12,8 @@ FGMRES on the whole bordered matrix, BoomerAMG on J's block of a Schur field spl
   shift-and-invert through the same seam;
 * the floor of a Newton iteration: one J assembly plus one GMRES + BoomerAMG solve of J to the
   same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor for each
-  iterative strategy.
+  iterative strategy, the two timed in turn and the ratio taken pair by pair (the floor printed
+  is the first strategy's).
 
 Every time is the median of `--repeats` runs after one warm-up, with its spread (min-max); the
 exponent a of t ~ N^a is a least-squares fit over the sizes. Run under `mpirun -n 2` for the
@@ -55,15 +56,32 @@ def rectangle(unknowns: float) -> Domain:
     return Domain(dim=2, shape="rectangle", length=cells / CELLS_PER_DIAMETER, cells=cells, degree=1)
 
 
+def _seconds(call) -> float:
+    """The wall time of one call (slowest rank)."""
+    started = time.perf_counter()
+    call()
+    return MPI.COMM_WORLD.allreduce(time.perf_counter() - started, op=MPI.MAX)
+
+
+def _summary(values) -> dict:
+    return {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values))}
+
+
 def _timed(call, repeats: int) -> dict:
     """{median, min, max} seconds of `repeats` calls after one warm-up (slowest rank)."""
     call()
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        call()
-        times.append(MPI.COMM_WORLD.allreduce(time.perf_counter() - started, op=MPI.MAX))
-    return {"median": float(np.median(times)), "min": float(min(times)), "max": float(max(times))}
+    return _summary([_seconds(call) for _ in range(repeats)])
+
+
+def _paired(call, baseline, repeats: int) -> tuple[dict, dict, dict]:
+    """The timings of `call` and of `baseline` taken in turn (after a warm-up of each), and of their
+    ratio pair by pair. Timings on a shared machine drift by more than the ratio's digits (the
+    floor of one state: 0.40 to 0.63 s in runs a minute apart); a pair sees the same machine."""
+    call()
+    baseline()
+    pairs = [(_seconds(call), _seconds(baseline)) for _ in range(repeats)]
+    return (_summary([a for a, _ in pairs]), _summary([b for _, b in pairs]),
+            _summary([a / b for a, b in pairs]))
 
 
 def _newton_iteration(system: LinearSystem):
@@ -132,16 +150,20 @@ def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = 
     for strategy in strategies:
         settings = LinearSolverSettings(strategy)
         system = LinearSystem(model.problem, "f", prefix=f"bench_{strategy}_", solver_settings=settings)
-        entry[f"newton_{strategy}"] = _timed(_newton_iteration(system), repeats)
-        entry[f"fallbacks_{strategy}"] = system.counts.get("fallbacks", 0)
-        if "floor" not in entry:
-            floor, iterations, ksp = _floor(system)
-            entry["floor"] = _timed(floor, repeats)
+        floor, iterations, ksp = _floor(system)
+        if strategy == "direct":
+            entry["newton_direct"] = _timed(_newton_iteration(system), repeats)
+            if set(strategies) == {"direct"}:  # no iterative strategy to pair the floor with
+                entry["floor"] = _timed(floor, repeats)
+        else:  # each iteration timed beside a floor, their ratio pair by pair
+            entry[f"newton_{strategy}"], floor_times, ratio = _paired(_newton_iteration(system), floor, repeats)
+            entry.setdefault("floor", floor_times)
+            entry[f"{strategy}_over_floor"] = ratio
+        if iterations:
             entry["floor_iterations"] = int(np.median(iterations))
-            ksp.destroy()
+        entry[f"fallbacks_{strategy}"] = system.counts.get("fallbacks", 0)
+        ksp.destroy()
         system.destroy()
-        if strategy != "direct":
-            entry[f"{strategy}_over_floor"] = entry[f"newton_{strategy}"]["median"] / entry["floor"]["median"]
         if eigen:
             stability = StabilitySolver(model.problem, replace(
                 StabilitySettings(nev=6, prefix=f"bench_eps_{strategy}_"), linear_solver=settings))
@@ -154,8 +176,9 @@ def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = 
 
 
 def _timings(entry: dict) -> list[str]:
-    """The keys of `entry` that hold a timing ({median, min, max})."""
-    return [key for key, value in entry.items() if isinstance(value, dict) and "median" in value]
+    """The keys of `entry` that hold a timing ({median, min, max}; the ratios to the floor are not)."""
+    return [key for key, value in entry.items()
+            if isinstance(value, dict) and "median" in value and not key.endswith("_over_floor")]
 
 
 def exponent(sizes, times) -> float:
@@ -183,7 +206,8 @@ def main(argv=None) -> dict:
         if root:
             line = ", ".join(f"{key} {entry[key]['median']:.3g} s [{entry[key]['min']:.3g}-{entry[key]['max']:.3g}]"
                              for key in _timings(entry))
-            ratios = ", ".join(f"{entry[f'{s}_over_floor']:.2f} ({s})" for s in args.strategies if s != "direct")
+            ratios = ", ".join(f"{entry[f'{s}_over_floor']['median']:.2f} [{entry[f'{s}_over_floor']['min']:.2f}-"
+                               f"{entry[f'{s}_over_floor']['max']:.2f}] ({s})" for s in args.strategies if s != "direct")
             memory = entry["memory"]
             print(f"N = {entry['unknowns']} (L = {entry['length']:g}, {MPI.COMM_WORLD.size} rank(s)): {line}; "
                   f"iteration/floor {ratios or '-'}, floor GMRES {entry['floor_iterations']} iterations, fallbacks "
