@@ -332,6 +332,13 @@ def _count_iterations(counts: dict, ksp: PETSc.KSP) -> None:
     counts["krylov_iterations"] = counts.get("krylov_iterations", 0) + ksp.getIterationNumber()
 
 
+def _out_of_reach(iteration: int, norm: float, initial: float, target: float, limit: float) -> bool:
+    """Whether a Krylov solve's mean rate so far (from `initial` to `norm` in `iteration` steps)
+    would take it to `target` only after more than `limit` iterations in all."""
+    rate = (norm / initial) ** (1.0 / iteration)
+    return rate >= 1.0 or iteration + math.log(target / norm) / math.log(rate) > limit
+
+
 class _ProjectedRateTest:
     """PETSc's default convergence test (zero initial guess: rtol relative to ||b||, atol, dtol),
     which also gives up once RATE_TEST_FROM iterations have shown a rate that would reach the
@@ -355,11 +362,10 @@ class _ProjectedRateTest:
             return reasons.CONVERGED_ATOL if norm <= atol else reasons.CONVERGED_RTOL
         if iteration > 0 and norm >= dtol * self._initial:
             return reasons.DIVERGED_DTOL
-        if iteration >= RATE_TEST_FROM:
-            rate = (norm / self._initial) ** (1.0 / iteration)
-            if rate >= 1.0 or iteration + math.log(self._target / norm) / math.log(rate) > RATE_TEST_MARGIN * max_it:
-                self.gave_up = True
-                return reasons.DIVERGED_MAX_IT
+        if iteration >= RATE_TEST_FROM and _out_of_reach(iteration, norm, self._initial, self._target,
+                                                         RATE_TEST_MARGIN * max_it):
+            self.gave_up = True
+            return reasons.DIVERGED_MAX_IT
         return reasons.ITERATING
 
 
@@ -555,9 +561,8 @@ class DirectSolver:
         target = self._floor * self._initial_norm
         if norm <= target:
             return reasons.CONVERGED_RTOL
-        rate = (norm / self._initial_norm) ** (1.0 / iteration)  # the KSP's max_it stops it at REUSE_MAX_ITERATIONS
-        if iteration >= 2 and (rate >= 1.0 or
-                               iteration + math.log(target / norm) / math.log(rate) > REUSE_MAX_ITERATIONS):
+        # the KSP's max_it stops it at REUSE_MAX_ITERATIONS
+        if iteration >= 2 and _out_of_reach(iteration, norm, self._initial_norm, target, REUSE_MAX_ITERATIONS):
             return reasons.DIVERGED_MAX_IT
         return reasons.ITERATING
 
@@ -906,7 +911,7 @@ class KrylovSolver(_Refined):
                 S[i, j] -= row.dot(z)
         z.destroy()
         k_local = self.matrix.k_local
-        if self._schur_matrix.get(transpose) is None:
+        if transpose not in self._schur_matrix:
             mat = PETSc.Mat().createAIJ(((k_local, self.k), (k_local, self.k)), nnz=(k_local and self.k, 0),
                                         comm=self.comm)
             mat.setUp()
