@@ -14,7 +14,8 @@ from dolfinx import fem
 
 __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
-           "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size"]
+           "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size",
+           "blocked_space", "cell_dofs"]
 
 def _keyword(function, new: str, old: str) -> str:
     """The name under which `function` takes an argument that was renamed from `old` to `new`."""
@@ -216,3 +217,27 @@ def _coordinate_map(mesh):
 def owned_size(V) -> int:
     """Number of dofs this rank owns in V (scalar spaces)."""
     return V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+
+
+def blocked_space(V, components: int):
+    """The space of `components`-vectors whose every component is in V's (scalar) element.
+
+    UFL 2022's VectorElement wraps an existing element (dolfinx 0.5); basix.ufl.blocked_element
+    does from dolfinx 0.7 on, where elements are basix.ufl's.
+    """
+    element = V.ufl_element()
+    if hasattr(fem, "functionspace"):
+        import basix.ufl
+
+        return fem.functionspace(V.mesh, basix.ufl.blocked_element(element, shape=(components,)))
+    import ufl
+
+    return fem.FunctionSpace(V.mesh, ufl.VectorElement(element, dim=components))
+
+
+def cell_dofs(V):
+    """V's dof map as one flat array of cell dofs (an AdjacencyList up to dolfinx 0.6, a 2D array after)."""
+    import numpy as np
+
+    cells = V.dofmap.list
+    return np.asarray(getattr(cells, "array", cells)).ravel()

@@ -31,6 +31,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from bifurcation import _compat
+from bifurcation.fused import FusedForms, NotFusable
 from bifurcation.linear_solvers import DENSE_LIMIT, LinearSolverSettings, bordered_solver
 from bifurcation.problem import BifurcationProblem
 
@@ -39,6 +40,11 @@ __all__ = ["State", "BorderedSystem", "Assembler", "AssembledSystem", "LinearSys
 
 log = logging.getLogger(__name__)
 _assemble = _compat.assemble
+
+# Field dofs from which an Assembler fuses its rank-1 and rank-0 forms into one pass by default
+# (`fused`). Below it the assembly is a small part of an iteration, and the fused kernel would only
+# add a compilation (a few seconds, once per model variant) to short runs.
+FUSED_FROM = 20_000
 
 
 def load_field(problem: BifurcationProblem, u: PETSc.Vec, scalars) -> None:
@@ -175,11 +181,24 @@ class Assembler:
     (Vecs), `D` the m x (m + 1) array [dG/ds | dG/dp], and `jacobian_count` (= counts["assemble_J"])
     identifies the state J was assembled at: a consumer holding J (a preconditioner, an
     eigen-analysis) rebuilds what it derived from J when that number has changed.
+
+    `fused` (None: from FUSED_FROM field dofs up, where the forms allow it) assembles F, the
+    columns, the rows, G and D in one pass (`fused.FusedForms`), at `residual()`; `jacobian()` at
+    the same state then assembles J alone. True insists (InputError where the forms cannot be fused).
     """
 
-    def __init__(self, problem: BifurcationProblem, parameter: str, field_weight: float = 1.0):
+    def __init__(self, problem: BifurcationProblem, parameter: str, field_weight: float = 1.0,
+                 fused: bool | None = None):
         self.problem, self.parameter = problem, parameter
         self.m = problem.n_scalars
+        self.fused: FusedForms | None = None
+        if fused or (fused is None and problem.size() >= FUSED_FROM):
+            try:
+                self.fused = FusedForms(problem, parameter)
+            except NotFusable as reason:
+                if fused:
+                    raise
+                log.debug("assembling form by form: %s", reason)
         self.A = _compat.create_matrix(problem.jacobian)
         self.b = _assemble.create_vector(problem.F)
         self.F_p, self.G_p = problem.parameter_forms(parameter)
@@ -218,13 +237,20 @@ class Assembler:
         """b = F (Dirichlet rows u - g) and G at the loaded state."""
         p = self.problem
         started = time.perf_counter()
-        with self.b.localForm() as local:
-            local.set(0.0)
-        _assemble.assemble_vector(self.b, p.F)
+        if self.fused is not None:
+            self.fused.assemble()
+            self.fused.copy(0, self.b)
+        else:
+            with self.b.localForm() as local:
+                local.set(0.0)
+            _assemble.assemble_vector(self.b, p.F)
         _compat.apply_lifting(self.b, [p.jacobian], bcs=[p.bcs], x0=[p.x], alpha=-1.0)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         _compat.set_bc(self.b, p.bcs, p.x, -1.0)
-        self.G = np.array([self.scalar(form) for form in p.G])
+        if self.fused is not None:
+            self.G = self.fused.values[: self.m].copy()
+        else:
+            self.G = np.array([self.scalar(form) for form in p.G])
         self.counts["assemble_F"] += 1
         self.seconds["assemble"] += time.perf_counter() - started
 
@@ -235,15 +261,32 @@ class Assembler:
         self.A.zeroEntries()
         _assemble.assemble_matrix(self.A, p.jacobian, bcs=p.bcs)
         self.A.assemble()
-        for k in range(self.m):
-            self.vector(self.cols[k], p.F_s[k], True)
-            self.vector(self.G_u[k], p.G_u[k], False)
-        self.vector(self.cols[self.m], self.F_p, True)
-        for j in range(self.m):
-            self.D[j, : self.m] = [self.scalar(form) for form in p.G_s[j]]
-            self.D[j, self.m] = self.scalar(self.G_p[j])
+        if self.fused is not None:
+            self._fused_borders()
+        else:
+            for k in range(self.m):
+                self.vector(self.cols[k], p.F_s[k], True)
+                self.vector(self.G_u[k], p.G_u[k], False)
+            self.vector(self.cols[self.m], self.F_p, True)
+            for j in range(self.m):
+                self.D[j, : self.m] = [self.scalar(form) for form in p.G_s[j]]
+                self.D[j, self.m] = self.scalar(self.G_p[j])
         self.seconds["assemble"] += time.perf_counter() - started
         self.counts["assemble_J"] += 1
+
+    def _fused_borders(self) -> None:
+        """The columns, rows and D from the fused pass of `residual()` (again here if the state has
+        changed since): components [F, F_s.., F_p, G_u..] and values [G.., G_s.., G_p..]."""
+        fused, m = self.fused, self.m
+        if not fused.current():
+            fused.assemble()
+        for k, col in enumerate(self.cols):
+            fused.copy(1 + k, col)
+            _compat.set_bc(col, self.problem.bcs, alpha=0.0)
+        for j, row in enumerate(self.G_u):
+            fused.copy(m + 2 + j, row)
+        self.D[:, : m] = fused.values[m: m + m * m].reshape(m, m)
+        self.D[:, m] = fused.values[m + m * m:]
 
     def scaled_residual(self) -> float:
         """The residual (F, G) at the loaded state relative to the size of its linearised terms,
@@ -275,6 +318,8 @@ class Assembler:
         self.A.destroy()
         for vec in [self.b, *self.cols, *self.G_u]:
             vec.destroy()
+        if self.fused is not None:
+            self.fused.destroy()
 
 
 class AssembledSystem:

@@ -14,6 +14,10 @@ compiler multiplies out), sqrt, log and the divisions. The last
 table prices one call of each per quadrature point, from load vectors whose integrand is
 sixteen of them (divisions independent of each other, so their throughput, not their latency); with it, the calls alone of a kernel give a floor under F / load that no
 arrangement of the arithmetic around them can pass.
+
+The last lines time the rank-1 and rank-0 forms of a Newton iteration (F, the border columns
+and rows, G and D) form by form against the one fused pass the engine makes of them
+(`bifurcation.fused`), whose kernel evaluates the closures they share once.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ import ufl
 from dolfinx import fem, jit
 
 from bifurcation import _compat, io
+from bifurcation.fused import FusedForms
 from forms.parameters import preset
 from forms.spatial import Domain, spatial_model
 
@@ -157,6 +162,26 @@ def call_prices(cells: int, repeats: int) -> dict:
     return {name: 1e6 * (times[name]["min_ms"] - base) / (_CALLS_PER_POINT * points) for name in terms if name != "none"}
 
 
+def fused_pass(degree: int, cells: int, repeats: int) -> dict:
+    """A Newton iteration's rank-1 and rank-0 forms (F, the border columns and constraint rows,
+    G and D), form by form against one fused pass (`bifurcation.fused`), in ms."""
+    model = spatial_model(preset("fig3"), Domain(2, "rectangle", 150.0, 90.0, cells, degree), 0.6)
+    problem = model.problem
+    F_p, G_p = problem.parameter_forms("f")
+    vectors = [form for form in (problem.F, *problem.F_s, F_p, *problem.G_u) if form is not None]
+    scalars = [form for form in (*problem.G, *problem.G_s.ravel(), *G_p) if form is not None]
+    runs = [_assembler(form, 1) for form in vectors]
+
+    def one_by_one():
+        for run in runs:
+            run()
+        for form in scalars:
+            _compat.assemble_scalar(form)
+    fused = FusedForms(problem, "f")
+    return {"degree": degree, "dofs": problem.size(), "forms": len(vectors) + len(scalars),
+            "one_by_one": _timed(one_by_one, repeats), "fused": _timed(fused.assemble, repeats)}
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python3 -m studies.bench_assembly", description=__doc__.split("\n\n")[0])
     parser.add_argument("--cells", type=int, default=300, help="cells along the length (default 300: 108,481 P1 unknowns)")
@@ -164,6 +189,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     rows = [assembly(degree, cells, args.repeats) for degree, cells in ((1, args.cells), (2, args.cells // 2))]
     prices = call_prices(args.cells, args.repeats)
+    passes = [fused_pass(degree, cells, args.repeats) for degree, cells in ((1, args.cells), (2, args.cells // 2))]
     if not io.is_root():
         return
     for row in rows:
@@ -183,6 +209,12 @@ def main(argv=None) -> None:
             print(f"P{row['degree']} {name}: its calls alone {calls:.0f} ns/point of its "
                   f"{row['times'][name]['kernel_ns_per_point']:.0f}; {name} >= {floor:.1f} ms, "
                   f"{name} / {base} >= {floor / row['times'][base]['median_ms']:.2f}")
+
+    for row in passes:
+        one, fused = row["one_by_one"]["median_ms"], row["fused"]["median_ms"]
+        print(f"P{row['degree']} ({row['dofs']} unknowns): F, its borders and scalars ({row['forms']} forms) one by one "
+              f"{one:.1f} ms, in one pass {fused:.1f} ms [{row['fused']['min_ms']:.1f}, {row['fused']['max_ms']:.1f}] "
+              f"({one / fused:.2f}x)")
 
 
 if __name__ == "__main__":

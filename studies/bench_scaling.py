@@ -10,8 +10,8 @@ FGMRES on the whole bordered matrix, BoomerAMG on J's block of a Schur field spl
   and one bordered solve (factorisation included), as `newton.correct` does it;
 * an eigen-solve of the stability analysis (nev = 6, warm-started as along a branch), its
   shift-and-invert through the same seam;
-* the floor of a Newton iteration: one J assembly plus one GMRES + BoomerAMG solve of J to the
-  same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor for each
+* the floor of a Newton iteration: one J assembly (J alone, none of its borders) plus one
+  GMRES + BoomerAMG solve of J to the same relative tolerance (1e-10), on the same mesh; the ratio iteration / floor for each
   iterative strategy, the two timed in turn and the ratio taken pair by pair (the floor printed
   is the first strategy's).
 
@@ -38,7 +38,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from bifurcation import io
+from bifurcation import _compat, io
 from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import LinearSystem
@@ -110,8 +110,12 @@ def _floor(system: LinearSystem):
     rhs.setRandom()
     iterations = []
 
+    problem = system.problem
+
     def floor():
-        system.assembly.jacobian()
+        system.A.zeroEntries()  # J alone: Assembler.jacobian() also assembles (or copies) the borders
+        _compat.assemble.assemble_matrix(system.A, problem.jacobian, bcs=problem.bcs)
+        system.A.assemble()
         ksp.setOperators(system.A)
         ksp.solve(rhs, x)
         iterations.append(ksp.getIterationNumber())

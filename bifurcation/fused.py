@@ -1,0 +1,146 @@
+"""The rank-1 and rank-0 forms of a Newton iteration assembled in one pass.
+
+F, dF/ds_k, dF/dp and dG_j/du of a nonlinear model evaluate the same closures at the same
+quadrature points. Assembled one by one, each kernel evaluates them again: on the granular
+model at 1e5 unknowns, F, dF/dlnP and dG/du take 85, 87 and 27 ms, and the three scalars
+20 ms each (`studies.bench_assembly`). Here they are the components of one form on the
+blocked space V^n. FFCx compiles that form into one kernel, which evaluates each shared
+subexpression once per quadrature point: all of them together take about 80 ms.
+
+The scalars (the constraints G_j and their derivatives in s and p) join as components too.
+If the basis of V is a partition of unity (sum_i phi_i = 1, as for Lagrange elements), the
+integral of g is the sum over the dofs of the assembled vector of g v. Each component is the
+same integral as its own form, on the same quadrature rule. The fused pass is therefore used
+only where that holds exactly (`FusedForms` raises `NotFusable` otherwise):
+
+* u is a scalar field whose basis is a partition of unity;
+* every integral is over cells or exterior facets and names its quadrature degree, so that
+  multiplying by a test function does not change the rule UFL would estimate;
+* the blocked space numbers its dofs as V does, rank by rank.
+"""
+from __future__ import annotations
+
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+from petsc4py import PETSc
+from ufl.algorithms.map_integrands import map_integrands
+
+from bifurcation import _compat
+from bifurcation.errors import InputError
+from bifurcation.problem import BifurcationProblem, diff_constant
+
+__all__ = ["FusedForms", "NotFusable"]
+
+_INTEGRAL_TYPES = ("cell", "exterior_facet")
+
+
+def _linearisation(problem: BifurcationProblem, parameter: str):
+    """The UFL forms of one Newton iteration: ([F, F_s.., F_p, G_u..], [G.., G_s (row-major).., G_p..])."""
+    v = ufl.TestFunction(problem.u.function_space)
+    scalars = list(problem.scalars.values())
+    p = problem.constant(parameter)
+    vectors = [problem.residual, *(diff_constant(problem.residual, c) for c in scalars),
+               diff_constant(problem.residual, p), *(ufl.derivative(g, problem.u, v) for g in problem.constraints)]
+    values = [*problem.constraints, *(diff_constant(g, c) for g in problem.constraints for c in scalars),
+              *(diff_constant(g, p) for g in problem.constraints)]
+    return vectors, values
+
+
+class NotFusable(InputError):
+    """The problem's forms cannot be fused exactly; the message says why."""
+
+
+def _check_fusable(problem: BifurcationProblem, forms) -> None:
+    V = problem.u.function_space
+    if problem.u.ufl_shape != () or V.dofmap.index_map_bs != 1:
+        raise NotFusable("the field is not scalar")
+    for form in forms:
+        for integral in form.integrals():
+            if integral.integral_type() not in _INTEGRAL_TYPES:
+                raise NotFusable(f"a form has a {integral.integral_type()} integral (only cell and exterior facet ones fuse)")
+            if "quadrature_degree" not in integral.metadata():
+                raise NotFusable("a form does not name its quadrature degree (dx(metadata={'quadrature_degree': q}))")
+    one = fem.Function(V)
+    one.interpolate(lambda x: np.ones(x.shape[1]))
+    if not problem.comm.allreduce(bool(np.allclose(one.x.array, 1.0, rtol=0.0, atol=1e-14)), op=MPI.LAND):
+        raise NotFusable("the basis of the field's space is not a partition of unity")
+
+
+def _same_numbering(V, W, comm) -> bool:
+    local = (np.array_equal(_compat.cell_dofs(W), _compat.cell_dofs(V))
+             and W.dofmap.index_map.size_local == V.dofmap.index_map.size_local
+             and np.array_equal(W.dofmap.index_map.ghosts, V.dofmap.index_map.ghosts))
+    return comm.allreduce(local, op=MPI.LAND)
+
+
+class FusedForms:
+    """One compiled form on V^n whose components are the Newton iteration's vectors and scalars.
+
+    `assemble()` at the loaded state; then `copy(i, out)` puts vector component i into `out`
+    (owned entries, ghosts zero, as `newton.assemble_into` leaves a summed vector) and `values`
+    holds the scalars, global on every rank. `current()` tells whether the loaded state is still
+    the one assembled at (field, scalar unknowns and every parameter, on every rank); `passes`
+    counts the assemblies.
+    """
+
+    def __init__(self, problem: BifurcationProblem, parameter: str):
+        """Raises `NotFusable` where the fused forms would not be exact."""
+        self.problem = problem
+        vectors, values = _linearisation(problem, parameter)
+        components = vectors + values
+        _check_fusable(problem, components)
+        self.vector_count, self.components = len(vectors), len(components)
+        V = problem.u.function_space
+        W = _compat.blocked_space(V, self.components)
+        if not _same_numbering(V, W, problem.comm):
+            raise NotFusable("the blocked space numbers its dofs differently from the field's")
+        w = ufl.TestFunction(W)
+        fused = None
+        for i, form in enumerate(components):
+            if form.empty():
+                continue
+            if i < self.vector_count:
+                piece = ufl.replace(form, {form.arguments()[0]: w[i]})
+            else:
+                piece = map_integrands(lambda integrand, i=i: integrand * w[i], form)
+            fused = piece if fused is None else fused + piece
+        self.form = problem._form(("fused", parameter), lambda: fused)
+        self.vector = _compat.assemble.create_vector(self.form)
+        self.values = np.zeros(len(values))
+        self._owned = V.dofmap.index_map.size_local
+        self._state: tuple | None = None
+        self.passes = 0
+
+    def _loaded_state(self) -> tuple:
+        p = self.problem
+        return (p.u.x.array.copy(), p.get_scalars(),
+                np.array([float(np.asarray(c.value)) for c in p.parameters.values()]))
+
+    def current(self) -> bool:
+        if self._state is None:
+            return False
+        local = all(np.array_equal(a, b) for a, b in zip(self._state, self._loaded_state()))
+        return self.problem.comm.allreduce(local, op=MPI.LAND)
+
+    def assemble(self) -> None:
+        with self.vector.localForm() as local:
+            local.set(0.0)
+        _compat.assemble.assemble_vector(self.vector, self.form)
+        self.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
+        self.values = self.problem.comm.allreduce(owned[:, self.vector_count:].sum(axis=0), op=MPI.SUM)
+        self._state = self._loaded_state()
+        self.passes += 1
+
+    def copy(self, i: int, out: PETSc.Vec) -> None:
+        owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
+        with out.localForm() as local:
+            array = local.array
+            array[: self._owned] = owned[:, i]
+            array[self._owned:] = 0.0
+
+    def destroy(self) -> None:
+        self.vector.destroy()
+
