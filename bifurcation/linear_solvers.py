@@ -23,15 +23,16 @@ bordering  a KSP on J alone (default GMRES preconditioned by hypre BoomerAMG) in
                y = S^{-1}(g - C^T q),   x = q - Z y,   q = Jw^{-1}(f + B W g).
            The KSP's operator is Jw (a shell: J's product plus k rank-one terms) and its
            preconditioner is built from J, so any PETSc preconditioner for J applies.
-krylov     a KSP on the whole assembled M: FGMRES with PCFIELDSPLIT, the full Schur factorisation
-           over (field, border), hypre BoomerAMG (P) on the J block and, for the k x k Schur block,
-           S = D - C^T P^{-1} B computed once per factorisation (k applications of P) and solved
-           directly: the split then applies [P B; C^T D]^{-1} exactly, two applications of P per
-           iteration; refined on M's true residual like `bordering`.
+krylov     FGMRES on the whole of M (a shell operator: J's product and the borders), right-
+           preconditioned by block elimination with hypre BoomerAMG (P) on J:
+               q = P^{-1} r_u,   y = S^{-1}(r_g - C^T q),   x = q - Z y,
+               Z = P^{-1} B,   S = D - C^T Z   (k applications of P once per factorisation),
+           which is [P B; C^T D]^{-1} exactly: one application of P per iteration, and M^{-1}
+           itself where P = J. Refined on M's true residual like `bordering`.
 
 PETSc options: each solver's KSP has the options prefix it is given (`bif_corrector_` for the
 continuation corrector, `bif_fold_` for fold curves), so `-bif_corrector_ksp_type ...`,
-`-bif_corrector_pc_type ...` (and for krylov `-bif_corrector_fieldsplit_0_pc_type ...`) override
+`-bif_corrector_pc_type ...` (for krylov `-bif_corrector_field_pc_type ...`, J's preconditioner) override
 the defaults set here in code. Nothing is written into the global options database, with one
 exception scoped to a setUp: MUMPS's ICNTL(7), which PETSc 3.18 drops when set on the factor
 matrix (measured: INFOG(7) shows its own AMF), goes through a temporary option under the
@@ -108,7 +109,7 @@ class LinearSolverSettings:
 
     strategy         "direct" (default: exact, robust, memory grows with the factor),
                      "bordering" (KSP on J, block elimination with refinement) or
-                     "krylov" (KSP on the whole bordered matrix, field-split preconditioner)
+                     "krylov" (KSP on the whole bordered matrix, block-elimination preconditioner)
     rtol             bordering, krylov: the relative residual of the whole bordered system
                      (||[f; g] - M [x; y]|| / ||[f; g]||) a solve must reach, default 1e-12
     inner_rtol       bordering, krylov: the KSP's relative tolerance in each solve (default
@@ -116,7 +117,7 @@ class LinearSolverSettings:
     max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
     max_refinements  bordering, krylov: refinement steps per solve beyond the first (default 10)
     preconditioner   bordering, krylov: J's preconditioner, "hypre" (BoomerAMG, default) or "gamg"
-                     (-<prefix>pc_type overrides it)
+                     (-<prefix>pc_type overrides it under bordering, -<prefix>field_pc_type under krylov)
     fallback         bordering, krylov: where a solve fails (GMRES breaking down on an indefinite J
                      deep in the unstable range, seen on the granular gas past its spinodal), solve
                      that system again by the direct strategy if its factorisation fits in memory,
@@ -841,139 +842,203 @@ class BorderingSolver(_Refined):
             vec.destroy()
 
 
+def _dots(vec: PETSc.Vec, others) -> np.ndarray:
+    """[vec . other for other in others] in one reduction (petsc4py 3.18 has no Vec.mDot)."""
+    mine = vec.getArray(readonly=True)
+    local = np.array([mine @ other.getArray(readonly=True)[: mine.size] for other in others], dtype=float)
+    comm = vec.getComm().tompi4py()
+    return comm.allreduce(local) if comm.size > 1 else local
+
+
+class _BorderedLayout:
+    """Vectors of M's layout, [field's owned dofs | k border values on the last rank], taken apart
+    into a field Vec and the border (the same on every rank) and put together again."""
+
+    def __init__(self, J: PETSc.Mat, k: int):
+        self.comm = J.getComm().tompi4py()
+        self.k = k
+        self.n_local, self.n = J.getLocalSize()[0], J.getSize()[0]
+        self.border_owner = self.comm.size - 1
+        self.k_local = k if self.comm.rank == self.border_owner else 0
+
+    def sizes(self):
+        return (self.n_local + self.k_local, self.n + self.k)
+
+    def vector(self) -> PETSc.Vec:
+        vec = PETSc.Vec().createMPI(self.sizes(), comm=self.comm)
+        vec.set(0.0)
+        return vec
+
+    def unpack(self, vec: PETSc.Vec, field: PETSc.Vec) -> np.ndarray:
+        array = vec.getArray(readonly=True)
+        field.getArray()[:] = array[: self.n_local]
+        border = np.array(array[self.n_local:], dtype=float) if self.k_local else np.empty(self.k)
+        if self.comm.size > 1:
+            self.comm.Bcast(border, root=self.border_owner)
+        return border
+
+    def pack(self, field: PETSc.Vec, border: np.ndarray, out: PETSc.Vec) -> None:
+        array = out.getArray()
+        array[: self.n_local] = field.getArray(readonly=True)[: self.n_local]
+        if self.k_local:
+            array[self.n_local:] = border
+
+
+class _BorderedOperator:
+    """M = [[J, B], [C^T, D]] (or M^T) on the bordered layout, a shell: J's product, k axpys and one
+    reduction. M is never assembled, which would be a second copy of J."""
+
+    def __init__(self, solver: "KrylovSolver", transpose: bool):
+        self.solver, self.transpose = solver, transpose
+        self.field, self.product = solver.J.createVecs()
+
+    def mult(self, mat, x, out):
+        s = self.solver
+        B, C, D = s.blocks(self.transpose)
+        y = s.layout.unpack(x, self.field)
+        (s.J.multTranspose if self.transpose else s.J.mult)(self.field, self.product)
+        if s.k:
+            self.product.maxpy(y, B)
+        s.layout.pack(self.product, _dots(self.field, C) + D @ y, out)
+
+    def release(self):  # not `destroy`: petsc4py calls a shell context's destroy(mat) itself
+        self.field.destroy()
+        self.product.destroy()
+
+
+class _BlockElimination:
+    """[P B; C^T D]^{-1} (or of its transpose) with P^{-1} one application of the field's
+    preconditioner: q = P^{-1} r_u, y = S^{-1}(r_g - C^T q), x = q - Z y, where Z = P^{-1} B and
+    S = D - C^T Z are made at set-up by k applications of P. One application of P per iteration,
+    and exact where P = J: then FGMRES on M converges in one iteration."""
+
+    def __init__(self, solver: "KrylovSolver", transpose: bool):
+        self.solver, self.transpose = solver, transpose
+        self.field_pc = PETSc.PC().create(solver.J.getComm())
+        self.field_pc.setOptionsPrefix(solver.prefix + "field_")
+        self.field_pc.setType(_amg(solver.settings))
+        self.field_pc.setFromOptions()
+        self.field, self.q = solver.J.createVecs()
+        self.Z: list[PETSc.Vec] = []
+        self.S_inverse = np.zeros((solver.k, solver.k))
+
+    def set_up(self, J: PETSc.Mat) -> None:
+        """P built from J (J^T for the transposed side), then Z and S."""
+        s = self.solver
+        B, C, D = s.blocks(self.transpose)
+        self.field_pc.setOperators(J, J)
+        self.field_pc.setUp()
+        for vec in self.Z:
+            vec.destroy()
+        self.Z = []
+        for col in B:
+            z = self.q.duplicate()
+            if col.norm(PETSc.NormType.INFINITY) > 0:  # dF/dp is zero for a parameter only G holds
+                self.field_pc.apply(col, z)
+            else:
+                z.set(0.0)
+            self.Z.append(z)
+        S = np.array(D, dtype=float) - np.array([[row.dot(z) for z in self.Z] for row in C]).reshape(s.k, s.k)
+        try:
+            self.S_inverse = np.linalg.inv(S)
+        except np.linalg.LinAlgError as error:
+            raise np.linalg.LinAlgError(f"krylov: singular Schur complement of the preconditioner ({error})") from None
+
+    def apply(self, pc, r, out):
+        s = self.solver
+        _, C, _ = s.blocks(self.transpose)
+        g = s.layout.unpack(r, self.field)
+        self.field_pc.apply(self.field, self.q)
+        y = self.S_inverse @ (g - _dots(self.q, C))
+        if s.k:
+            self.q.maxpy(-y, self.Z)
+        s.layout.pack(self.q, y, out)
+
+    def release(self):
+        for obj in (self.field_pc, self.field, self.q, *self.Z):
+            obj.destroy()
+
+
 class KrylovSolver(_Refined):
-    """FGMRES on the assembled M with a Schur field split over (field, border): hypre on J's
-    block, the k x k Schur complement of that preconditioner solved directly; refined on M's true
-    residual. The transposed system is solved with M^T assembled (PCFIELDSPLIT has no transposed
-    Schur application)."""
+    """FGMRES on the whole bordered operator M (a shell), preconditioned by block elimination with
+    hypre BoomerAMG (P) on J: [P B; C^T D]^{-1} applied exactly (see `_BlockElimination`); refined
+    on M's true residual. The transposed system gets its own P, built from J^T assembled (PETSc's
+    transposed application of hypre broke down)."""
 
     name = "krylov"
 
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):
         super().__init__(J, k, prefix, tdim, counts, seconds, settings)
-        self.comm = self.J.getComm()
-        self.matrix: BorderedMatrix | None = None
-        self._ksp = {}  # transpose: KSP
-        self._transposed = None  # M^T
-        self._schur_matrix = {}  # transpose: the k x k Schur complement of the preconditioner
-        self.ksp = self._make_ksp()
+        self.layout = _BorderedLayout(J, k)
+        self._sides: dict = {}  # transpose: (KSP, operator, preconditioner), built at first use
+        self._set_up: set = set()  # the sides set up since the last factor
+        self._J_T: PETSc.Mat | None = None
+        self.ksp = self._side(False)[0]
 
-    def _make_ksp(self) -> PETSc.KSP:
-        ksp = PETSc.KSP().create(self.comm)
-        ksp.setOptionsPrefix(self.prefix)
-        ksp.setType("fgmres")
-        ksp.setGMRESRestart(100)
-        self._configure_ksp(ksp, self.settings)
-        pc = ksp.getPC()
-        pc.setType("fieldsplit")
-        pc.setFieldSplitType(PETSc.PC.CompositeType.SCHUR)
-        # FULL applies J's preconditioner twice per iteration; LOWER (-<prefix>pc_fieldsplit_schur_fact_type
-        # lower) once, but where J is indefinite its GMRES failed where FULL's did not
-        pc.setFieldSplitSchurFactType(PETSc.PC.SchurFactType.FULL)
-        # a placeholder until `_schur_of_preconditioner` sets the exact one after each set-up
-        pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.SELFP)
-        ksp.setConvergenceTest(_ProjectedRateTest())
-        ksp.setFromOptions()
-        return ksp
+    def blocks(self, transpose: bool):
+        """(B, C, D) of M, or of M^T."""
+        return (self.rows, self.cols, self.D.T) if transpose else (self.cols, self.rows, self.D)
 
-    def _split(self, ksp: PETSc.KSP) -> None:
-        """The field and border index sets, and the blocks' defaults (their options still win)."""
-        pc = ksp.getPC()
-        m = self.matrix
-        fields = PETSc.IS().createStride(m.n_local, m.start, 1, comm=self.comm)
-        border = PETSc.IS().createStride(m.k_local, m.n, 1, comm=self.comm)
-        pc.setFieldSplitIS(("0", fields), ("1", border))
-        fields.destroy()  # the PC holds its own references
-        border.destroy()
-        ksp.setUp()
-        block, schur = pc.getFieldSplitSubKSP()
-        block.setType("preonly")
-        block.getPC().setType(_amg(self.settings))
-        schur.setType("preonly")
-        schur.getPC().setType("redundant")
-        for sub in (block, schur):
-            sub.setFromOptions()
-        ksp.setUp()
-
-    def _schur_of_preconditioner(self, ksp: PETSc.KSP, transpose: bool) -> None:
-        """S = D - C^T P^{-1} B with P^{-1} the field block's preconditioner (k applications), as the
-        Schur block's preconditioning matrix: the split then applies [P B; C^T D]^{-1} exactly, which
-        differs from M^{-1} only where P differs from J, so the borders add no iterations."""
-        B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
-        D = self.D.T if transpose else self.D
-        block, schur = ksp.getPC().getFieldSplitSubKSP()
-        z = B[0].duplicate()
-        S = np.array(D, dtype=float)
-        for j, col in enumerate(B):
-            block.getPC().apply(col, z)
-            for i, row in enumerate(C):
-                S[i, j] -= row.dot(z)
-        z.destroy()
-        k_local = self.matrix.k_local
-        if transpose not in self._schur_matrix:
-            mat = PETSc.Mat().createAIJ(((k_local, self.k), (k_local, self.k)), nnz=(k_local and self.k, 0),
-                                        comm=self.comm)
-            mat.setUp()
-            self._schur_matrix[transpose] = mat
-        mat = self._schur_matrix[transpose]
-        if k_local:  # the Schur block's k rows are the rank's that owns the borders
-            indices = np.arange(self.k, dtype=PETSc.IntType)
-            mat.setValues(indices, indices, S.ravel(), addv=PETSc.InsertMode.INSERT_VALUES)
-        mat.assemble()
-        operator, _ = schur.getOperators()
-        schur.setOperators(operator, mat)
-        schur.setUp()
+    def _side(self, transpose: bool):
+        if transpose not in self._sides:
+            comm = self.J.getComm()
+            operator, elimination = _BorderedOperator(self, transpose), _BlockElimination(self, transpose)
+            M = PETSc.Mat().createPython((self.layout.sizes(), self.layout.sizes()), operator, comm=comm)
+            M.setUp()
+            ksp = PETSc.KSP().create(comm)
+            ksp.setOptionsPrefix(self.prefix)
+            ksp.setType("fgmres")
+            ksp.setGMRESRestart(100)
+            self._configure_ksp(ksp, self.settings)
+            ksp.getPC().setType(PETSc.PC.Type.PYTHON)
+            ksp.getPC().setPythonContext(elimination)
+            ksp.setConvergenceTest(_ProjectedRateTest())
+            ksp.setFromOptions()
+            ksp.setOperators(M)
+            self._sides[transpose] = (ksp, M, operator, elimination)
+        return self._sides[transpose]
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
         started = time.perf_counter()
         self._keep_borders(cols, rows, D)
-        if self.matrix is None:
-            self.matrix = BorderedMatrix(self.J, self.k)
-        M = self.matrix.update(self.J, cols, rows, D)
-        for transpose, ksp in list(self._ksp.items()):
-            if transpose:
-                ksp.destroy()
-                del self._ksp[transpose]
-        try:
-            self.ksp.setOperators(M)
-            if False not in self._ksp:
-                self._split(self.ksp)
-                self._ksp[False] = self.ksp
-            else:
-                self.ksp.setUp()
-            self._schur_of_preconditioner(self.ksp, False)
-        except PETSc.Error as error:
-            raise np.linalg.LinAlgError(f"krylov: preconditioner set-up failed (PETSc error {error.ierr})") from None
+        self._set_up = set()
+        self._prepare(False)
         self.counts["factor"] += 1
         self.seconds["factor"] += time.perf_counter() - started
 
-    def _ksp_for(self, transpose: bool) -> PETSc.KSP:
-        if transpose not in self._ksp:
-            if self._transposed is not None:
-                self._transposed.destroy()
-            self._transposed = self.matrix.mat.transpose(PETSc.Mat())  # without a target petsc4py transposes in place
-            ksp = self._make_ksp()
-            ksp.setOperators(self._transposed)
-            self._split(ksp)
-            self._schur_of_preconditioner(ksp, True)
-            self._ksp[True] = ksp
-        return self._ksp[transpose]
+    def _prepare(self, transpose: bool) -> PETSc.KSP:
+        """The side's KSP, its preconditioner set up at the current J and borders."""
+        ksp, _, _, elimination = self._side(transpose)
+        if transpose not in self._set_up:
+            if transpose:
+                if self._J_T is not None:
+                    self._J_T.destroy()
+                self._J_T = self.J.transpose(PETSc.Mat())  # without a target petsc4py transposes in place
+            try:
+                elimination.set_up(self._J_T if transpose else self.J)
+            except PETSc.Error as error:
+                raise np.linalg.LinAlgError(f"krylov: preconditioner set-up failed (PETSc error {error.ierr})") from None
+            self._set_up.add(transpose)
+        return ksp
 
     def _correction(self, f, g, transpose):
-        ksp = self._ksp_for(transpose)
-        rhs, out = self.matrix.vector(), self.matrix.vector()
-        self.matrix.join(f, g, rhs)
-        ksp.solve(rhs, out)
-        _count_iterations(self.counts, ksp)
-        reason = ksp.getConvergedReason()
-        if reason < 0:
+        ksp = self._prepare(transpose)
+        rhs, out = self.layout.vector(), self.layout.vector()
+        self.layout.pack(f, np.asarray(g, dtype=float), rhs)
+        try:
+            ksp.solve(rhs, out)
+        except PETSc.Error as error:  # raised in the shells' callbacks
+            raise np.linalg.LinAlgError(f"krylov: the bordered solve failed (PETSc error {error.ierr})") from None
+        finally:
             rhs.destroy()
+        _count_iterations(self.counts, ksp)
+        if ksp.getConvergedReason() < 0:
             out.destroy()
             raise np.linalg.LinAlgError(f"krylov: the bordered solve failed ({_reason(ksp)})")
         x = f.duplicate()
-        y = self.matrix.split(out, x)
-        rhs.destroy()
+        y = self.layout.unpack(out, x)  # a ghosted Vec's array is its owned part
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         out.destroy()
         return x, y
 
@@ -981,10 +1046,12 @@ class KrylovSolver(_Refined):
         return self._refine(f, g, transpose)
 
     def destroy(self) -> None:
-        for ksp in {id(k): k for k in (self.ksp, *self._ksp.values())}.values():
+        for ksp, M, operator, elimination in self._sides.values():
             ksp.destroy()
-        for obj in (self._transposed, self.matrix, *self._schur_matrix.values()):
-            if obj is not None:
-                obj.destroy()
+            M.destroy()
+            operator.release()
+            elimination.release()
+        if self._J_T is not None:
+            self._J_T.destroy()
         for vec in (*self.cols, *self.rows):
             vec.destroy()

@@ -63,11 +63,16 @@ class BranchesSettings:
                       (None: f = 0.97 with param "f", the top of the Gamma range with param "gamma")
     switch_low        and down to switch_low (None: the lower end of the homogeneous branch's range)
     solver            the corrector's bordered solves: "direct" (the whole bordered matrix factorised
-                      by MUMPS), "iterative" (GMRES with hypre BoomerAMG on J inside a deflated block
-                      elimination with refinement, `bifurcation.linear_solvers`), or "auto": direct
-                      while its factorisation fits in memory, iterative beyond (measured on a P1
-                      rectangle, 108,481 unknowns, one loaded core: a direct solve 1.5 s, an iterative
-                      one 2.7 s; the direct solver is the faster one wherever it fits)
+                      by MUMPS), "iterative" (FGMRES on the whole bordered matrix, preconditioned by
+                      block elimination with hypre BoomerAMG on J, with refinement: the "krylov"
+                      strategy of `bifurcation.linear_solvers`), or "auto": direct while its
+                      factorisation fits in memory, iterative beyond. The iterative corrector is the
+                      faster on a homogeneous gas from about 1e5 unknowns (0.48 s against a floor of
+                      0.36 s per Newton iteration at 100,457 P1 unknowns, where a direct one took
+                      0.79 s: `studies.bench_scaling --unknowns 1e5 --strategies direct krylov`);
+                      on cluster states, whose cores reach eps ~ 1e-40, BoomerAMG needs
+                      some 56 FGMRES iterations per solve, and the direct one is the faster wherever
+                      it fits
     """
 
     f_start: float = 0.5
@@ -628,11 +633,11 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
     invert applies its inverse some 40 times per point, where a factorisation pays once (a 1D run,
     L = 50, 200 cells, f from 0.78 to 0.86 with its switched branches, beside the iterative
     corrector: 18 s with a direct eigen-analysis, 207 s with an iterative one at a higher load,
-    the same branch points, folds and counts). Iterative, it is the krylov split: an eigen-solve
-    (nev = 6) of the 2D gas took 16.9 s with it against 33 s with bordering at 100,457 unknowns,
-    84.5 s against 168 s at 300,801 (`studies.bench_scaling --unknowns 1e5 --strategies bordering
-    krylov`, then 3e5, one rank, one run each, the same unstable counts); the corrector
-    keeps bordering, the faster there (6.3 s against 6.9 s per Newton iteration at 1e6 on 2 ranks)."""
+    the same branch points, folds and counts). Iterative, both are krylov: an eigen-solve (nev = 6)
+    of the 2D gas took 16.9 s with it against 33 s with bordering at 100,457 unknowns, 84.5 s
+    against 168 s at 300,801, and a Newton iteration 4.11 s against 7.82 s at 1,002,110 on 2 ranks
+    (`studies.bench_scaling --strategies bordering krylov`); on the 1D run above it never fell
+    back to the direct solver, where bordering did 13 times."""
     from bifurcation.linear_solvers import LinearSolverSettings
     from bifurcation.resources import memory_on_this_node
 
@@ -642,7 +647,7 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
         choice = "iterative" if have is not None and need > have else "direct"
     if choice != "iterative":
         return LinearSolverSettings("direct")
-    return LinearSolverSettings("krylov" if eigen else "bordering")
+    return LinearSolverSettings("krylov")
 
 
 def _marginal(params, settings: BranchesSettings) -> Callable:

@@ -4,7 +4,7 @@ The granular system (fig3, Gamma = 0.9) on P1 rectangles (width 0.6 length, 4 ce
 particle diameter along the length) at the homogeneous gas state f = 0.6, its field perturbed by
 1e-3 (`_perturb`), for a range of field sizes N. At each size and for each strategy of the solver seam (`direct`: MUMPS on the whole
 bordered matrix; `bordering`: GMRES + hypre BoomerAMG on J inside block elimination; `krylov`:
-FGMRES on the whole bordered matrix, BoomerAMG on J's block of a Schur field split):
+FGMRES on the whole bordered matrix, preconditioned by block elimination with BoomerAMG on J):
 
 * a Newton iteration of the continuation's corrector: assembly of F and G, of J and its borders,
   and one bordered solve (factorisation included), as `newton.correct` does it;

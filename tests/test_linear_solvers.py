@@ -308,12 +308,12 @@ def test_granular_state_next_to_its_first_branch_point_against_a_dense_solve(str
 
 @pytest.mark.mpi
 def test_krylov_applies_the_bordered_matrix_of_its_field_preconditioner_exactly():
-    # With an exact field preconditioner (an LU of J) the split's preconditioner is [J B; C^T D]^{-1}
-    # itself when its Schur block is the preconditioner's own complement D - C^T J^{-1} B: FGMRES then
-    # stops after one iteration, plain and transposed (an approximate Schur block takes more)
+    # With an exact field preconditioner (an LU of J) the block elimination is [J B; C^T D]^{-1}
+    # itself, its Schur block being the preconditioner's own complement D - C^T J^{-1} B: FGMRES then
+    # stops after one iteration, plain and transposed
     options = PETSc.Options()
     prefix = "bif_test_exact_split_"
-    block = {"fieldsplit_0_pc_type": "lu", "fieldsplit_0_pc_factor_mat_solver_type": "mumps"}
+    block = {"field_pc_type": "lu", "field_pc_factor_mat_solver_type": "mumps"}
     for key, value in block.items():
         options[prefix + key] = value
     try:

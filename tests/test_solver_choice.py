@@ -51,12 +51,34 @@ def test_the_same_branch_points_folds_and_counts(runs):
     _assert_the_same(runs["direct"], runs["iterative"], 3)
 
 
-def test_the_iterative_run_says_where_it_fell_back(runs):
-    # past the bulk spinodal J is indefinite and GMRES + BoomerAMG breaks down at some points: those
-    # systems are solved directly, and counted
+def test_past_the_bulk_spinodal_every_system_is_solved_by_fgmres(runs):
+    # J is indefinite there: GMRES inside block elimination (bordering) broke down at 13 of these
+    # systems, FGMRES on the whole bordered matrix with the exact elimination of its preconditioner
+    # at none
     direct, iterative = runs["direct"], runs["iterative"]
     assert "fallbacks" not in direct.counts
-    assert _counts(iterative, "fallbacks") > 0
+    assert _counts(iterative, "krylov_iterations") > 0
+    assert _counts(iterative, "fallbacks") == 0
+
+
+def test_the_iterative_run_says_where_it_fell_back(runs):
+    # FGMRES starved to 2 iterations (it needs about 7) fails at every system: each is solved
+    # directly, counted in the run's counts, and the branch is the direct run's
+    from petsc4py import PETSc
+
+    options = PETSc.Options()
+    options["bif_corrector_ksp_max_it"] = 2
+    try:
+        domain = Domain(1, "interval", 50.0, None, 200, 1)
+        starved = branches(preset("fig3"), domain, BranchesSettings(f_start=0.78, f_stop=0.83, switch=False,
+                                                                     solver="iterative"))
+    finally:
+        options.delValue("bif_corrector_ksp_max_it")
+    direct = runs["direct"]
+    assert starved.counts["fallbacks"] > 0
+    found = [bp.f for bp in starved.branch_points]
+    assert len(found) >= 2
+    assert np.allclose(found, [bp.f for bp in direct.branch_points][: len(found)], rtol=0, atol=1e-9)
 
 
 @pytest.mark.mpi
