@@ -315,7 +315,7 @@ def _scoped_options(values: dict, override: bool = False):
 
 def mumps_defaults(prefix: str, controls: dict):
     """A context in which MUMPS's `controls` ({"icntl": {number: value}, "cntl": {...}}) are options
-    under `prefix` (a factor's own prefix, e.g. "bif_eps_st_"), except where the user set them: for
+    under `prefix` (a factor's own prefix, e.g. ``bif_eps_st_``), except where the user set them: for
     a KSP that SLEPc sets up inside its own calls, where no factor matrix can be reached between
     its creation and the analysis that reads them. Removed again on leaving."""
     return _scoped_options({f"{prefix}mat_mumps_{kind}_{number}": value
