@@ -1,11 +1,11 @@
 """The rank-1 and rank-0 forms of a Newton iteration assembled in one pass.
 
 F, dF/ds_k, dF/dp and dG_j/du of a nonlinear model evaluate the same closures at the same
-quadrature points. Assembled one by one, each kernel evaluates them again: on the granular
-model at 1e5 unknowns, F, dF/dlnP and dG/du take 85, 87 and 27 ms, and the three scalars
-20 ms each (`studies.bench_assembly`). Here they are the components of one form on the
-blocked space V^n. FFCx compiles that form into one kernel, which evaluates each shared
-subexpression once per quadrature point: all of them together take about 80 ms.
+quadrature points. Assembled one by one, each kernel evaluates them again. Here they are the
+components of one form on the blocked space V^n. FFCx compiles that form into one kernel,
+which evaluates each shared subexpression once per quadrature point. On the granular model
+at 108,481 P1 unknowns, the seven forms of an iteration take 247 ms one by one and 119 ms
+fused (`studies.bench_assembly`).
 
 The scalars (the constraints G_j and their derivatives in s and p) join as components too.
 If the basis of V is a partition of unity (sum_i phi_i = 1, as for Lagrange elements), the
@@ -29,7 +29,7 @@ from ufl.algorithms.map_integrands import map_integrands
 
 from bifurcation import _compat
 from bifurcation.errors import InputError
-from bifurcation.problem import BifurcationProblem, diff_constant
+from bifurcation.problem import BifurcationProblem, _compiled, diff_constant
 
 __all__ = ["FusedForms", "NotFusable"]
 
@@ -78,63 +78,62 @@ def _same_numbering(V, W, comm) -> bool:
 class FusedForms:
     """One compiled form on V^n whose components are the Newton iteration's vectors and scalars.
 
-    `assemble()` at the loaded state; then `copy(i, out)` puts vector component i into `out`
-    (owned entries, ghosts zero, as `newton.assemble_into` leaves a summed vector) and `values`
-    holds the scalars, global on every rank. `current()` tells whether the loaded state is still
-    the one assembled at (field, scalar unknowns and every parameter, on every rank); `passes`
-    counts the assemblies.
+    `assemble()` at the loaded state; then `copy_residual`, `copy_column` and `copy_row` put F,
+    the border column k ([dF/ds_1 .. dF/ds_m, dF/dp]) and the constraint row j (dG_j/du) into a
+    field Vec, and `G` and `D` ([dG/ds | dG/dp]) hold the scalars, global on every rank.
+    `current()` tells whether the loaded state is still the one assembled at: every coefficient
+    (the field among them) and every constant of the forms, on every rank. `passes` counts the
+    assemblies.
     """
 
     def __init__(self, problem: BifurcationProblem, parameter: str):
         """Raises `NotFusable` where the fused forms would not be exact."""
-        self.problem = problem
-        vectors, values = _linearisation(problem, parameter)
-        components = vectors + values
-        _check_fusable(problem, components)
-        self.vector_count, self.components = len(vectors), len(components)
-        V = problem.u.function_space
-        W = _compat.blocked_space(V, self.components)
-        if not _same_numbering(V, W, problem.comm):
-            raise NotFusable("the blocked space numbers its dofs differently from the field's")
-        w = ufl.TestFunction(W)
-        fused = None
-        for i, form in enumerate(components):
-            if form.empty():
-                continue
-            if i < self.vector_count:
-                piece = ufl.replace(form, {form.arguments()[0]: w[i]})
-            else:
-                piece = map_integrands(lambda integrand, i=i: integrand * w[i], form)
-            fused = piece if fused is None else fused + piece
-        self.form = problem._form(("fused", parameter), lambda: fused)
+        self.problem, self.m = problem, problem.n_scalars
+        key = ("fused", parameter)
+        if key not in problem._cache:  # the space with the form compiled on it, once per problem and parameter
+            problem._cache[key] = _fused_form(problem, parameter)
+        self.form, self.components, ufl_form = problem._cache[key]
+        self._coefficients, self._constants = ufl_form.coefficients(), ufl_form.constants()
         self.vector = _compat.assemble.create_vector(self.form)
-        self.values = np.zeros(len(values))
-        self._owned = V.dofmap.index_map.size_local
-        self._state: tuple | None = None
+        self._owned = problem.u.function_space.dofmap.index_map.size_local
+        self.G, self.D = np.zeros(self.m), np.zeros((self.m, self.m + 1))
+        self._state: list | None = None
         self.passes = 0
 
-    def _loaded_state(self) -> tuple:
-        p = self.problem
-        return (p.u.x.array.copy(), p.get_scalars(),
-                np.array([float(np.asarray(c.value)) for c in p.parameters.values()]))
+    def _loaded_state(self) -> list:
+        return [*(f.x.array.copy() for f in self._coefficients), *(np.array(c.value) for c in self._constants)]
 
     def current(self) -> bool:
-        if self._state is None:
-            return False
-        local = all(np.array_equal(a, b) for a, b in zip(self._state, self._loaded_state()))
+        local = self._state is not None and all(np.array_equal(a, b) for a, b in zip(self._state, self._loaded_state()))
         return self.problem.comm.allreduce(local, op=MPI.LAND)
 
     def assemble(self) -> None:
+        m = self.m
         with self.vector.localForm() as local:
             local.set(0.0)
         _compat.assemble.assemble_vector(self.vector, self.form)
         self.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
-        self.values = self.problem.comm.allreduce(owned[:, self.vector_count:].sum(axis=0), op=MPI.SUM)
+        values = self.problem.comm.allreduce(owned[:, 2 * m + 2:].sum(axis=0), op=MPI.SUM)
+        self.G = values[:m]
+        self.D = np.hstack([values[m: m + m * m].reshape(m, m), values[m + m * m:].reshape(m, 1)])
         self._state = self._loaded_state()
         self.passes += 1
 
-    def copy(self, i: int, out: PETSc.Vec) -> None:
+    # the components: [F, dF/ds_1 .. dF/ds_m, dF/dp, dG_1/du .. dG_m/du, the scalars]
+    def copy_residual(self, out: PETSc.Vec) -> None:
+        self._copy(0, out)
+
+    def copy_column(self, k: int, out: PETSc.Vec) -> None:
+        self._copy(1 + k, out)
+
+    def copy_row(self, j: int, out: PETSc.Vec) -> None:
+        self._copy(self.m + 2 + j, out)
+
+    def _copy(self, i: int, out: PETSc.Vec) -> None:
+        """Component i's owned entries into out, its ghost entries zero: a caller that adds into the
+        local form and sums the ghosts into their owners again (the residual's lifting) would
+        otherwise count the shared dofs twice."""
         owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
         with out.localForm() as local:
             array = local.array
@@ -144,3 +143,24 @@ class FusedForms:
     def destroy(self) -> None:
         self.vector.destroy()
 
+
+def _fused_form(problem: BifurcationProblem, parameter: str):
+    """(compiled form, number of components, its UFL form) on a blocked space built for it."""
+    vectors, values = _linearisation(problem, parameter)
+    components = vectors + values
+    _check_fusable(problem, components)
+    V = problem.u.function_space
+    W = _compat.blocked_space(V, len(components))
+    if not _same_numbering(V, W, problem.comm):
+        raise NotFusable("the blocked space numbers its dofs differently from the field's")
+    w = ufl.TestFunction(W)
+    fused = None
+    for i, form in enumerate(components):
+        if form.empty():
+            continue
+        if i < len(vectors):
+            piece = ufl.replace(form, {form.arguments()[0]: w[i]})
+        else:
+            piece = map_integrands(lambda integrand, i=i: integrand * w[i], form)
+        fused = piece if fused is None else fused + piece
+    return _compiled(fused, problem.compile_options), len(components), fused

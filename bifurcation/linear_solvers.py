@@ -213,17 +213,24 @@ class FallbackSolver:
         self._made: dict = {}  # name: solver
         self._current: set = set()  # the names factorised since the last factor
         self._system = None  # (cols, rows, D) of the last factor
+        self._set_up_failure: np.linalg.LinAlgError | None = None  # the primary's, at the last factor
 
     def factor(self, cols, rows, D: np.ndarray) -> None:
-        self.primary.factor(cols, rows, D)
         self._system = (list(cols), list(rows), np.array(D, dtype=float))
         self._current = set()
+        try:
+            self.primary.factor(cols, rows, D)
+            self._set_up_failure = None
+        except np.linalg.LinAlgError as error:  # the solves at this state fall back, as a failed solve does
+            self._set_up_failure = error
 
     def solve(self, f: PETSc.Vec, g: np.ndarray, transpose: bool = False) -> tuple[PETSc.Vec, np.ndarray]:
-        try:
-            return self.primary.solve(f, g, transpose)
-        except np.linalg.LinAlgError as error:
-            failure = error
+        failure = self._set_up_failure
+        if failure is None:
+            try:
+                return self.primary.solve(f, g, transpose)
+            except np.linalg.LinAlgError as error:
+                failure = error
         short = self._direct_does_not_fit()
         name = "direct" if short is None else "gamg"
         if self._make[name] is None:
@@ -896,7 +903,7 @@ class _BorderedOperator:
         s = self.solver
         B, C, D = s.blocks(self.transpose)
         y = s.layout.unpack(x, self.field)
-        (s.J.multTranspose if self.transpose else s.J.mult)(self.field, self.product)
+        (s._J_T if self.transpose else s.J).mult(self.field, self.product)
         if s.k:
             self.product.maxpy(y, B)
         s.layout.pack(self.product, _dots(self.field, C) + D @ y, out)
@@ -933,7 +940,8 @@ class _BlockElimination:
         self.Z = []
         for col in B:
             z = self.q.duplicate()
-            if col.norm(PETSc.NormType.INFINITY) > 0:  # dF/dp is zero for a parameter only G holds
+            # a V-cycle saved per set-up where a column vanishes (dF/df: f enters G alone)
+            if col.norm(PETSc.NormType.INFINITY) > 0:
                 self.field_pc.apply(col, z)
             else:
                 z.set(0.0)
@@ -971,7 +979,7 @@ class KrylovSolver(_Refined):
                  settings: LinearSolverSettings = LinearSolverSettings()):
         super().__init__(J, k, prefix, tdim, counts, seconds, settings)
         self.layout = _BorderedLayout(J, k)
-        self._sides: dict = {}  # transpose: (KSP, operator, preconditioner), built at first use
+        self._sides: dict = {}  # transpose: (KSP, shell Mat, its operator, the preconditioner), built at first use
         self._set_up: set = set()  # the sides set up since the last factor
         self._J_T: PETSc.Mat | None = None
         self.ksp = self._side(False)[0]
@@ -990,6 +998,9 @@ class KrylovSolver(_Refined):
             ksp.setOptionsPrefix(self.prefix)
             ksp.setType("fgmres")
             ksp.setGMRESRestart(100)
+            # right preconditioning (FGMRES's only side, set for a -ksp_type gmres too): the test is
+            # then on M's true residual, not on the preconditioned one
+            ksp.setPCSide(PETSc.PC.Side.RIGHT)
             self._configure_ksp(ksp, self.settings)
             ksp.getPC().setType(PETSc.PC.Type.PYTHON)
             ksp.getPC().setPythonContext(elimination)
@@ -1011,15 +1022,18 @@ class KrylovSolver(_Refined):
         """The side's KSP, its preconditioner set up at the current J and borders."""
         ksp, _, _, elimination = self._side(transpose)
         if transpose not in self._set_up:
+            started = time.perf_counter()
             if transpose:
-                if self._J_T is not None:
-                    self._J_T.destroy()
-                self._J_T = self.J.transpose(PETSc.Mat())  # without a target petsc4py transposes in place
+                # also the operator's product (an AIJ product is faster than a transposed one); petsc4py
+                # transposes in place without a target, and reuses a target's structure
+                self._J_T = self.J.transpose(PETSc.Mat() if self._J_T is None else self._J_T)
             try:
                 elimination.set_up(self._J_T if transpose else self.J)
             except PETSc.Error as error:
                 raise np.linalg.LinAlgError(f"krylov: preconditioner set-up failed (PETSc error {error.ierr})") from None
             self._set_up.add(transpose)
+            if transpose:  # the forward side's set-up is timed by `factor`
+                self.seconds["factor"] += time.perf_counter() - started
         return ksp
 
     def _correction(self, f, g, transpose):
@@ -1029,10 +1043,11 @@ class KrylovSolver(_Refined):
         try:
             ksp.solve(rhs, out)
         except PETSc.Error as error:  # raised in the shells' callbacks
+            out.destroy()
             raise np.linalg.LinAlgError(f"krylov: the bordered solve failed (PETSc error {error.ierr})") from None
         finally:
             rhs.destroy()
-        _count_iterations(self.counts, ksp)
+            _count_iterations(self.counts, ksp)
         if ksp.getConvergedReason() < 0:
             out.destroy()
             raise np.linalg.LinAlgError(f"krylov: the bordered solve failed ({_reason(ksp)})")

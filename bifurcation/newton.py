@@ -192,13 +192,15 @@ class Assembler:
         self.problem, self.parameter = problem, parameter
         self.m = problem.n_scalars
         self.fused: FusedForms | None = None
-        if fused or (fused is None and problem.size() >= FUSED_FROM):
+        if fused:
+            self.fused = FusedForms(problem, parameter)
+        elif fused is None and problem.size() >= FUSED_FROM:
             try:
                 self.fused = FusedForms(problem, parameter)
             except NotFusable as reason:
-                if fused:
-                    raise
                 log.debug("assembling form by form: %s", reason)
+            except Exception as error:  # the fused form failed to build (its compilation, an element): nothing lost
+                log.warning("assembling form by form: the fused form could not be built (%s)", error)
         self.A = _compat.create_matrix(problem.jacobian)
         self.b = _assemble.create_vector(problem.F)
         self.F_p, self.G_p = problem.parameter_forms(parameter)
@@ -239,7 +241,7 @@ class Assembler:
         started = time.perf_counter()
         if self.fused is not None:
             self.fused.assemble()
-            self.fused.copy(0, self.b)
+            self.fused.copy_residual(self.b)
         else:
             with self.b.localForm() as local:
                 local.set(0.0)
@@ -248,7 +250,7 @@ class Assembler:
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         _compat.set_bc(self.b, p.bcs, p.x, -1.0)
         if self.fused is not None:
-            self.G = self.fused.values[: self.m].copy()
+            self.G = self.fused.G.copy()
         else:
             self.G = np.array([self.scalar(form) for form in p.G])
         self.counts["assemble_F"] += 1
@@ -276,17 +278,16 @@ class Assembler:
 
     def _fused_borders(self) -> None:
         """The columns, rows and D from the fused pass of `residual()` (again here if the state has
-        changed since): components [F, F_s.., F_p, G_u..] and values [G.., G_s.., G_p..]."""
-        fused, m = self.fused, self.m
+        changed since)."""
+        fused = self.fused
         if not fused.current():
             fused.assemble()
         for k, col in enumerate(self.cols):
-            fused.copy(1 + k, col)
+            fused.copy_column(k, col)
             _compat.set_bc(col, self.problem.bcs, alpha=0.0)
         for j, row in enumerate(self.G_u):
-            fused.copy(m + 2 + j, row)
-        self.D[:, : m] = fused.values[m: m + m * m].reshape(m, m)
-        self.D[:, m] = fused.values[m + m * m:]
+            fused.copy_row(j, row)
+        self.D[:] = fused.D
 
     def scaled_residual(self) -> float:
         """The residual (F, G) at the loaded state relative to the size of its linearised terms,

@@ -634,10 +634,11 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
     L = 50, 200 cells, f from 0.78 to 0.86 with its switched branches, beside the iterative
     corrector: 18 s with a direct eigen-analysis, 207 s with an iterative one at a higher load,
     the same branch points, folds and counts). Iterative, both are krylov: an eigen-solve (nev = 6)
-    of the 2D gas took 16.9 s with it against 33 s with bordering at 100,457 unknowns, 84.5 s
-    against 168 s at 300,801, and a Newton iteration 4.11 s against 7.82 s at 1,002,110 on 2 ranks
-    (`studies.bench_scaling --strategies bordering krylov`); on the 1D run above it never fell
-    back to the direct solver, where bordering did 13 times."""
+    of the 2D gas at 100,457 unknowns took 13.7 s with it, and 21.2 s with its former field split,
+    which in turn had taken 16.9 s against bordering's 33 s; a Newton iteration took 4.11 s
+    against bordering's 7.82 s at 1,002,110 unknowns on 2 ranks (`studies.bench_scaling
+    --strategies bordering krylov`). On the 1D run above krylov never fell back to the direct
+    solver, where bordering did 13 times."""
     from bifurcation.linear_solvers import LinearSolverSettings
     from bifurcation.resources import memory_on_this_node
 

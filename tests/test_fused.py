@@ -79,13 +79,29 @@ def test_the_fused_pass_gives_every_form_of_a_newton_iteration(case):
     plain.destroy()
 
 
+def _change_the_field(problem):
+    problem.u.x.array[:] *= 1.01  # every rank's copy (owned and ghost entries) alike
+
+
+def _change_a_constant_that_is_no_unknown(problem):
+    known = {id(c) for c in (*problem.parameters.values(), *problem.scalars.values())}
+    constant = next(c for c in problem.residual.constants() if id(c) not in known)  # a closure's coefficient
+    constant.value = 1.01 * np.asarray(constant.value)
+
+
+CHANGES = {"field": _change_the_field, "lnP": lambda problem: problem.set_scalars([0.1]),
+           "gamma (not continued)": lambda problem: problem.set_parameter("gamma", 0.95),
+           "f (continued)": lambda problem: problem.set_parameter("f", 0.62),
+           "a closure constant": _change_a_constant_that_is_no_unknown}
+
+
 @pytest.mark.mpi
-def test_a_state_changed_between_residual_and_jacobian_is_assembled_again():
+@pytest.mark.parametrize("change", CHANGES)
+def test_a_state_changed_between_residual_and_jacobian_is_assembled_again(change):
     problem = _granular(1)
     fused, plain = Assembler(problem, "f", fused=True), Assembler(problem, "f", fused=False)
     fused.residual()
-    problem.u.x.array[:] *= 1.01  # a new field, every rank's copy (owned and ghost entries) alike
-    problem.set_parameter("f", 0.62)
+    CHANGES[change](problem)
     fused.jacobian()
     assert fused.fused.passes == 2
     plain.jacobian()

@@ -14,7 +14,7 @@ from petsc4py import PETSc
 from bifurcation.continuation import ContinuationSettings, continuation
 from bifurcation.errors import InputError
 from bifurcation.events import Fold
-from bifurcation.linear_solvers import LinearSolverSettings
+from bifurcation.linear_solvers import KrylovSolver, LinearSolverSettings
 from bifurcation.newton import LinearSystem
 from studies.bench_bordered import Bordered
 from test_bordered import _error
@@ -329,6 +329,26 @@ def test_krylov_applies_the_bordered_matrix_of_its_field_preconditioner_exactly(
     finally:
         for key in block:
             options.delValue(prefix + key)
+
+
+@pytest.mark.mpi
+def test_krylov_with_no_border_solves_with_j_alone():
+    # k = 0, as for the eigen seam's shift-and-invert on a problem without scalar unknowns
+    system, s = _assembled("direct", cells=150, lam=1.0)
+    M, rhs = s.dense()
+    n = M.shape[0] - s.k
+    counts, seconds = {"factor": 0, "solve": 0}, {"factor": 0.0, "solve": 0.0}
+    solver = KrylovSolver(system.A, 0, "bif_test_no_border_", 1, counts, seconds, _settings("krylov"))
+    solver.factor([], [], np.zeros((0, 0)))
+    for transpose in (False, True):
+        x, y = solver.solve(s.f, np.zeros(0), transpose=transpose)
+        assert y.shape == (0,)
+        J = M[:n, :n].T if transpose else M[:n, :n]
+        assert _error(s, x, y, np.linalg.solve(J, rhs[:n])) < 1e-10
+        x.destroy()
+    assert counts["krylov_iterations"] > 0
+    solver.destroy()
+    system.destroy()
 
 
 def test_a_hopeless_krylov_solve_is_given_up_early_and_a_slow_one_is_not():

@@ -87,6 +87,6 @@ def test_on_a_rectangle_the_same_through_the_fold_with_every_system_solved_by_kr
     _assert_the_same(direct, iterative, 2)
     # the folds are the stripe's own: a state far from homogeneous, on the cluster branch
     assert all(fold.f < min(bp.f for bp in direct.branch_points) - 0.05 for fold in direct.folds)
-    # every corrector system, the branch points' and the fold's included, was solved by GMRES
+    # every corrector system, the branch points' and the fold's included, was solved by FGMRES
     assert _counts(direct, "krylov_iterations") == 0 and _counts(iterative, "krylov_iterations") > 0
     assert _counts(iterative, "fallbacks") == 0
