@@ -25,20 +25,67 @@ from typing import Sequence
 import numpy as np
 from petsc4py import PETSc
 
-__all__ = ["BorderedMatrix"]
+__all__ = ["BorderedLayout", "BorderedMatrix"]
 
 
-class BorderedMatrix:
-    """[[J, B], [C^T, D]] with k borders, as one AIJ matrix (`self.mat`), updated in place."""
+class BorderedLayout:
+    """Vectors of M's layout (see the module's doc), taken apart into a field Vec and the border
+    (the same on every rank) and put together again. What a solver on M needs without M itself."""
 
     def __init__(self, J: PETSc.Mat, k: int):
         self.comm = J.getComm()
+        self._mpi = self.comm.tompi4py()
         self.k = k
         self.n_local, self.n = J.getLocalSize()[0], J.getSize()[0]
         self.start = J.getOwnershipRange()[0]
-        last = self.comm.rank == self.comm.size - 1
-        self.k_local = k if last else 0
         self.border_owner = self.comm.size - 1
+        self.k_local = k if self.comm.rank == self.border_owner else 0
+
+    def sizes(self) -> tuple[int, int]:
+        """(local, global) size of a vector of M."""
+        return (self.n_local + self.k_local, self.n + self.k)
+
+    def vector(self) -> PETSc.Vec:
+        """A vector of M's layout (zero)."""
+        vec = PETSc.Vec().createMPI(self.sizes(), comm=self.comm)
+        vec.set(0.0)
+        return vec
+
+    def join(self, field: PETSc.Vec | None, border: Sequence[float], out: PETSc.Vec) -> PETSc.Vec:
+        """out = [field's owned dofs | border] (border given on every rank)."""
+        array = out.getArray()
+        if field is None:
+            array[: self.n_local] = 0.0
+        else:
+            array[: self.n_local] = field.getArray(readonly=True)[: self.n_local]
+        if self.k_local:
+            array[self.n_local:] = np.asarray(border, dtype=float)
+        return out
+
+    def unpack(self, vec: PETSc.Vec, field: PETSc.Vec | None = None) -> np.ndarray:
+        """Copy the field part into `field`'s owned entries and return the border, the same on every
+        rank (one broadcast; no ghost update, for the products of a Krylov solve)."""
+        array = vec.getArray(readonly=True)
+        if field is not None:
+            field.getArray()[: self.n_local] = array[: self.n_local]
+        border = np.array(array[self.n_local:], dtype=float) if self.k_local else np.empty(self.k)
+        if self.comm.size > 1:
+            self._mpi.Bcast(border, root=self.border_owner)
+        return border
+
+    def split(self, vec: PETSc.Vec, field: PETSc.Vec | None = None) -> np.ndarray:
+        """`unpack` into a ghosted field vector, as the engine's states are, its ghosts updated."""
+        border = self.unpack(vec, field)
+        if field is not None:
+            field.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return border
+
+
+class BorderedMatrix(BorderedLayout):
+    """[[J, B], [C^T, D]] with k borders, as one AIJ matrix (`self.mat`), updated in place."""
+
+    def __init__(self, J: PETSc.Mat, k: int):
+        super().__init__(J, k)
         n_local, k_local = self.n_local, self.k_local
         self.B, self.C_columns = (PETSc.Mat().createAIJ(((n_local, self.n), (k_local, k)), nnz=(k_local, k - k_local),
                                                         comm=self.comm) for _ in range(2))
@@ -86,35 +133,6 @@ class BorderedMatrix:
         else:
             self._staging.copy(self.mat, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         return self.mat
-
-    def vector(self) -> PETSc.Vec:
-        """A vector of M's layout (zero)."""
-        vec = PETSc.Vec().createMPI((self.n_local + self.k_local, self.n + self.k), comm=self.comm)
-        vec.set(0.0)
-        return vec
-
-    def join(self, field: PETSc.Vec | None, border: Sequence[float], out: PETSc.Vec) -> PETSc.Vec:
-        """out = [field's owned dofs | border] (border given on every rank)."""
-        array = out.getArray()
-        if field is None:
-            array[: self.n_local] = 0.0
-        else:
-            array[: self.n_local] = field.getArray(readonly=True)[: self.n_local]
-        if self.k_local:
-            array[self.n_local:] = np.asarray(border, dtype=float)
-        return out
-
-    def split(self, vec: PETSc.Vec, field: PETSc.Vec | None = None) -> np.ndarray:
-        """Copy the field part into `field` (a ghosted field vector, as the engine's states are;
-        its ghosts are updated) and return the border, the same on every rank."""
-        array = vec.getArray(readonly=True)
-        if field is not None:
-            field.getArray()[: self.n_local] = array[: self.n_local]
-            field.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        if self.k == 0:  # no border: an empty one (a broadcast of None would give a 0-d NaN)
-            return np.zeros(0)
-        border = np.array(array[self.n_local:], dtype=float) if self.k_local else None
-        return np.asarray(self.comm.tompi4py().bcast(border, root=self.border_owner), dtype=float)
 
     def destroy(self) -> None:
         for block in (self._nest, self.B, self.C_columns, self.C, self.D, self._staging, self.mat):

@@ -50,7 +50,7 @@ from typing import Protocol, Sequence
 import numpy as np
 from petsc4py import PETSc
 
-from bifurcation.bordered import BorderedMatrix
+from bifurcation.bordered import BorderedLayout, BorderedMatrix
 from bifurcation.errors import InputError
 
 __all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
@@ -857,40 +857,6 @@ def _dots(vec: PETSc.Vec, others) -> np.ndarray:
     return comm.allreduce(local) if comm.size > 1 else local
 
 
-class _BorderedLayout:
-    """Vectors of M's layout, [field's owned dofs | k border values on the last rank], taken apart
-    into a field Vec and the border (the same on every rank) and put together again."""
-
-    def __init__(self, J: PETSc.Mat, k: int):
-        self.comm = J.getComm().tompi4py()
-        self.k = k
-        self.n_local, self.n = J.getLocalSize()[0], J.getSize()[0]
-        self.border_owner = self.comm.size - 1
-        self.k_local = k if self.comm.rank == self.border_owner else 0
-
-    def sizes(self):
-        return (self.n_local + self.k_local, self.n + self.k)
-
-    def vector(self) -> PETSc.Vec:
-        vec = PETSc.Vec().createMPI(self.sizes(), comm=self.comm)
-        vec.set(0.0)
-        return vec
-
-    def unpack(self, vec: PETSc.Vec, field: PETSc.Vec) -> np.ndarray:
-        array = vec.getArray(readonly=True)
-        field.getArray()[:] = array[: self.n_local]
-        border = np.array(array[self.n_local:], dtype=float) if self.k_local else np.empty(self.k)
-        if self.comm.size > 1:
-            self.comm.Bcast(border, root=self.border_owner)
-        return border
-
-    def pack(self, field: PETSc.Vec, border: np.ndarray, out: PETSc.Vec) -> None:
-        array = out.getArray()
-        array[: self.n_local] = field.getArray(readonly=True)[: self.n_local]
-        if self.k_local:
-            array[self.n_local:] = border
-
-
 class _BorderedOperator:
     """M = [[J, B], [C^T, D]] (or M^T) on the bordered layout, a shell: J's product, k axpys and one
     reduction. M is never assembled, which would be a second copy of J."""
@@ -906,7 +872,7 @@ class _BorderedOperator:
         (s._J_T if self.transpose else s.J).mult(self.field, self.product)
         if s.k:
             self.product.maxpy(y, B)
-        s.layout.pack(self.product, _dots(self.field, C) + D @ y, out)
+        s.layout.join(self.product, _dots(self.field, C) + D @ y, out)
 
     def release(self):  # not `destroy`: petsc4py calls a shell context's destroy(mat) itself
         self.field.destroy()
@@ -946,7 +912,7 @@ class _BlockElimination:
             else:
                 z.set(0.0)
             self.Z.append(z)
-        S = np.array(D, dtype=float) - np.array([[row.dot(z) for z in self.Z] for row in C]).reshape(s.k, s.k)
+        S = np.array(D, dtype=float) - np.array([_dots(row, self.Z) for row in C]).reshape(s.k, s.k)
         try:
             self.S_inverse = np.linalg.inv(S)
         except np.linalg.LinAlgError as error:
@@ -960,7 +926,7 @@ class _BlockElimination:
         y = self.S_inverse @ (g - _dots(self.q, C))
         if s.k:
             self.q.maxpy(-y, self.Z)
-        s.layout.pack(self.q, y, out)
+        s.layout.join(self.q, y, out)
 
     def release(self):
         for obj in (self.field_pc, self.field, self.q, *self.Z):
@@ -978,7 +944,7 @@ class KrylovSolver(_Refined):
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):
         super().__init__(J, k, prefix, tdim, counts, seconds, settings)
-        self.layout = _BorderedLayout(J, k)
+        self.layout = BorderedLayout(J, k)
         self._sides: dict = {}  # transpose: (KSP, shell Mat, its operator, the preconditioner), built at first use
         self._set_up: set = set()  # the sides set up since the last factor
         self._J_T: PETSc.Mat | None = None
@@ -1039,7 +1005,7 @@ class KrylovSolver(_Refined):
     def _correction(self, f, g, transpose):
         ksp = self._prepare(transpose)
         rhs, out = self.layout.vector(), self.layout.vector()
-        self.layout.pack(f, np.asarray(g, dtype=float), rhs)
+        self.layout.join(f, g, rhs)
         try:
             ksp.solve(rhs, out)
         except PETSc.Error as error:  # raised in the shells' callbacks
@@ -1052,8 +1018,7 @@ class KrylovSolver(_Refined):
             out.destroy()
             raise np.linalg.LinAlgError(f"krylov: the bordered solve failed ({_reason(ksp)})")
         x = f.duplicate()
-        y = self.layout.unpack(out, x)  # a ghosted Vec's array is its owned part
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        y = self.layout.split(out, x)
         out.destroy()
         return x, y
 

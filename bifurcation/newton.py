@@ -260,9 +260,7 @@ class Assembler:
         """J, the border columns, the constraint rows and D at the loaded state."""
         p = self.problem
         started = time.perf_counter()
-        self.A.zeroEntries()
-        _assemble.assemble_matrix(self.A, p.jacobian, bcs=p.bcs)
-        self.A.assemble()
+        self.matrix()
         if self.fused is not None:
             self._fused_borders()
         else:
@@ -274,6 +272,13 @@ class Assembler:
                 self.D[j, : self.m] = [self.scalar(form) for form in p.G_s[j]]
                 self.D[j, self.m] = self.scalar(self.G_p[j])
         self.seconds["assemble"] += time.perf_counter() - started
+
+    def matrix(self) -> None:
+        """J alone into `A` at the loaded state (Dirichlet rows identity rows), counted in
+        `jacobian_count`; `jacobian()` does this and the borders."""
+        self.A.zeroEntries()
+        _assemble.assemble_matrix(self.A, self.problem.jacobian, bcs=self.problem.bcs)
+        self.A.assemble()
         self.counts["assemble_J"] += 1
 
     def _fused_borders(self) -> None:

@@ -646,9 +646,7 @@ def linear_solver(settings: BranchesSettings, domain: Domain, comm=None, eigen: 
     if choice == "auto":
         need, have = memory_on_this_node(domain.estimated_unknowns(), domain.nonzeros_per_row, comm)
         choice = "iterative" if have is not None and need > have else "direct"
-    if choice != "iterative":
-        return LinearSolverSettings("direct")
-    return LinearSolverSettings("krylov")
+    return LinearSolverSettings("krylov" if choice == "iterative" else "direct")
 
 
 def _marginal(params, settings: BranchesSettings) -> Callable:

@@ -38,7 +38,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from bifurcation import _compat, io
+from bifurcation import io
 from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import LinearSystem
@@ -110,12 +110,8 @@ def _floor(system: LinearSystem):
     rhs.setRandom()
     iterations = []
 
-    problem = system.problem
-
     def floor():
-        system.A.zeroEntries()  # J alone: Assembler.jacobian() also assembles (or copies) the borders
-        _compat.assemble.assemble_matrix(system.A, problem.jacobian, bcs=problem.bcs)
-        system.A.assemble()
+        system.assembly.matrix()  # J alone: Assembler.jacobian() also assembles (or copies) the borders
         ksp.setOperators(system.A)
         ksp.solve(rhs, x)
         iterations.append(ksp.getIterationNumber())
