@@ -18,9 +18,13 @@ SYSTEM_PYTHON := /usr/bin/python3
 VENV := .venv
 PYTHON := $(VENV)/bin/python
 MPIRUN := mpirun --allow-run-as-root --oversubscribe
+# libopenblas0-serial: without it (apt's --no-install-recommends) the BLAS under MUMPS's dense fronts
+# is the reference one, and the numeric factorisation of the D = 160 P2 quarter-disk's bordered
+# matrix (94,047 unknowns) takes 0.76 s against 0.26 s. Serial: the ranks and the test workers are the
+# parallelism (the threaded build factorised no faster, 0.26 s).
 DEBIAN_PACKAGES := python3-dolfinx-real python3-petsc4py-real python3-slepc4py-real python3-mpi4py \
 	python3-matplotlib python3-scipy python3-mpmath python3-pytest python3-pytest-xdist python3-venv python3-pip \
-	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin \
+	python3-setuptools python3-wheel python3-hypothesis python3-gmsh openmpi-bin libopenblas0-serial \
 	python3-sphinx python3-myst-parser
 INSTALLED := $(VENV)/.installed
 OUT := results

@@ -29,7 +29,7 @@ from ufl.algorithms.map_integrands import map_integrands
 
 from bifurcation import _compat
 from bifurcation.errors import InputError
-from bifurcation.problem import BifurcationProblem, _compiled, diff_constant
+from bifurcation.problem import BifurcationProblem, _compiled
 
 __all__ = ["FusedForms", "NotFusable"]
 
@@ -38,13 +38,12 @@ _INTEGRAL_TYPES = ("cell", "exterior_facet")
 
 def _linearisation(problem: BifurcationProblem, parameter: str):
     """The UFL forms of one Newton iteration: ([F, F_s.., F_p, G_u..], [G.., G_s (row-major).., G_p..])."""
-    v = ufl.TestFunction(problem.u.function_space)
-    scalars = list(problem.scalars.values())
-    p = problem.constant(parameter)
-    vectors = [problem.residual, *(diff_constant(problem.residual, c) for c in scalars),
-               diff_constant(problem.residual, p), *(ufl.derivative(g, problem.u, v) for g in problem.constraints)]
-    values = [*problem.constraints, *(diff_constant(g, c) for g in problem.constraints for c in scalars),
-              *(diff_constant(g, p) for g in problem.constraints)]
+    m = problem.n_scalars
+    form = problem.linearisation
+    vectors = [form(("F",)), *(form(("F_s", k)) for k in range(m)), form(("F_p", parameter)),
+               *(form(("G_u", j)) for j in range(m))]
+    values = [*(form(("G", j)) for j in range(m)), *(form(("G_s", j, k)) for j in range(m) for k in range(m)),
+              *(form(("G_p", parameter, j)) for j in range(m))]
     return vectors, values
 
 

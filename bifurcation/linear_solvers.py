@@ -394,8 +394,9 @@ class DirectSolver:
     factorisation, and solves run right-preconditioned GMRES on the current M with it, down to the
     relative residual of that factorisation's own last solve (at least REUSE_RTOL): along a branch
     M changes little from one Newton iterate and one point to the next, and a numeric
-    factorisation costs many solves (a 2D P2 quarter-disk, 94046 unknowns: 1.29 s against
-    0.059 s). M is factorised afresh at the next `factor` once the solves since the last
+    factorisation costs many solves (a 2D P2 quarter-disk, 94046 unknowns, on the reference BLAS:
+    1.29 s against 0.059 s; on OpenBLAS 0.26 s against 0.035 s, where reuse no longer pays). M is
+    factorised afresh at the next `factor` once the solves since the last
     factorisation have taken more than `settings.reuse_budget` iterations beyond one each, and at
     once, inside the solve, when GMRES's rate cannot reach its tolerance within
     REUSE_MAX_ITERATIONS. Every decision follows iteration counts, never timings, so that a run

@@ -87,16 +87,39 @@ class BifurcationProblem:
         self.comm = self.u.function_space.mesh.comm
         self.x = _compat.petsc_vector(self.u)
         self._cache: dict = {}
-        du = ufl.TrialFunction(self.u.function_space)
-        self.jacobian = self._form(("J",), lambda: ufl.derivative(self.residual, self.u, du))
-        self.F = self._form(("F",), lambda: self.residual)
-        self.G = [self._form(("G", j), lambda g=g: g) for j, g in enumerate(self.constraints)]
-        self.G_u = [self._form(("G_u", j), lambda g=g: ufl.derivative(g, self.u, ufl.TestFunction(self.u.function_space)))
-                    for j, g in enumerate(self.constraints)]
-        self.G_s = np.array([[self._form(("G_s", j, k), lambda g=g, c=c: diff_constant(g, c))
-                              for k, c in enumerate(self.scalars.values())] for j, g in enumerate(self.constraints)],
-                            dtype=object).reshape(len(self.constraints), len(self.scalars))
-        self.F_s = [self._form(("F_s", k), lambda c=c: diff_constant(self.residual, c)) for k, c in enumerate(self.scalars.values())]
+        m = len(self.scalars)
+        self.jacobian = self._form(("J",))
+        self.F = self._form(("F",))
+        self.G = [self._form(("G", j)) for j in range(m)]
+        self.G_u = [self._form(("G_u", j)) for j in range(m)]
+        self.G_s = np.array([[self._form(("G_s", j, k)) for k in range(m)] for j in range(m)],
+                            dtype=object).reshape(m, m)
+        self.F_s = [self._form(("F_s", k)) for k in range(m)]
+
+    def linearisation(self, key: tuple) -> ufl.Form:
+        """The UFL form of one piece of a Newton iteration, the single definition that the compiled
+        forms (`_form`) and the fused pass (`bifurcation.fused`) share. `key`: ("F",), ("J",),
+        ("G", j), ("G_u", j), ("G_s", j, k), ("F_s", k), ("F_p", name) or ("G_p", name, j); j a
+        constraint, k a scalar unknown, name a parameter."""
+        kind, *index = key
+        scalars = list(self.scalars.values())
+        if kind == "F":
+            return self.residual
+        if kind == "J":
+            return ufl.derivative(self.residual, self.u, ufl.TrialFunction(self.u.function_space))
+        if kind == "F_s":
+            return diff_constant(self.residual, scalars[index[0]])
+        if kind == "F_p":
+            return diff_constant(self.residual, self.constant(index[0]))
+        if kind == "G":
+            return self.constraints[index[0]]
+        if kind == "G_u":
+            return ufl.derivative(self.constraints[index[0]], self.u, ufl.TestFunction(self.u.function_space))
+        if kind == "G_s":
+            return diff_constant(self.constraints[index[0]], scalars[index[1]])
+        if kind == "G_p":
+            return diff_constant(self.constraints[index[1]], self.constant(index[0]))
+        raise KeyError(key)
 
     @property
     def scalar_names(self) -> list[str]:
@@ -110,9 +133,10 @@ class BifurcationProblem:
         """Global number of degrees of freedom of the field."""
         return self.x.getSize()
 
-    def _form(self, key, build):
+    def _form(self, key, build=None):
+        """The compiled form of `key`: `linearisation(key)`, or build() for the forms outside it."""
         if key not in self._cache:
-            self._cache[key] = _compiled(build(), self.compile_options)
+            self._cache[key] = _compiled(self.linearisation(key) if build is None else build(), self.compile_options)
         return self._cache[key]
 
     def constant(self, name: str) -> fem.Constant:
@@ -128,10 +152,8 @@ class BifurcationProblem:
 
     def parameter_forms(self, name: str):
         """Compiled (dF/dp, [dG_j/dp]) for parameter `name` (None where identically zero)."""
-        c = self.constant(name)
-        F_p = self._form(("F_p", name), lambda: diff_constant(self.residual, c))
-        G_p = [self._form(("G_p", name, j), lambda g=g: diff_constant(g, c)) for j, g in enumerate(self.constraints)]
-        return F_p, G_p
+        self.constant(name)  # an unknown name is an InputError, before any compilation
+        return self._form(("F_p", name)), [self._form(("G_p", name, j)) for j in range(len(self.constraints))]
 
     def functional_forms(self, name: str):
         """Compiled (g, dg/du as rank-1 form, [dg/ds_k], {parameter: dg/dp})."""

@@ -17,7 +17,7 @@ import math
 from bifurcation.errors import InputError
 
 __all__ = ["BASE_BYTES", "BYTES_PER_NONZERO", "estimated_bytes", "available_bytes", "memory_on_this_node",
-           "check_memory"]
+           "check_memory", "blas_library"]
 
 BASE_BYTES = 120e6  # one rank's interpreter, dolfinx, PETSc and SLEPc, before any mesh
 BYTES_PER_NONZERO = 500.0  # per nonzero of a Jacobian row, per unknown (3.5 kB / 7 nonzeros, measured)
@@ -37,6 +37,25 @@ def available_bytes() -> float | None:
             for line in meminfo:
                 if line.startswith("MemAvailable:"):
                     return float(line.split()[1]) * 1024.0
+    except OSError:
+        return None
+    return None
+
+
+BLAS_NAMES = ("libopenblas", "libblas.so", "libblis", "libmkl_rt")
+
+
+def blas_library() -> str | None:
+    """The file of the BLAS this process has loaded (from /proc/self/maps), or None if none is
+    loaded or the system does not say. Every direct factorisation's speed depends on it: Debian's
+    reference BLAS (`.../blas/libblas.so.3...`, what apt installs without recommends) factorised
+    the D = 160 P2 quarter-disk's bordered matrix in 0.76 s, OpenBLAS in 0.26 s."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.split(maxsplit=5)[-1].strip()
+                if any(name in path.rsplit("/", 1)[-1] for name in BLAS_NAMES):
+                    return path
     except OSError:
         return None
     return None

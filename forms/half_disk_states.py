@@ -353,6 +353,13 @@ def _where(model: SpatialModel, u: PETSc.Vec) -> str:
     return "other"
 
 
+# How far past the wanted f a switched branch is followed to find its state there. Beyond it, towards
+# close packing, the branch costs most (Newton at its round-off floor, failed steps) and decides nothing:
+# on the half-disk of diameter 40 (f = 0.85) the centred cluster's branch to 0.97 took 20.7 s, to 0.90
+# 6.4 s, and both gave the same state to the bit; so did the quarter-disk's wall pair (8.4 s, 7.4 s).
+SEARCH_ABOVE = 0.05
+
+
 def _state_where(model: SpatialModel, branch: ps.PhaseSeparatedBranch, f: float, want: str) -> State | None:
     """The corrected state at f on `branch` (kept states) where it last crosses f between two points
     whose dense phase is `want` (`_where`); None if it never does. Loaded."""
@@ -395,10 +402,12 @@ def switched_state(params: ModelParameters, domain: Domain, mode: str, f: float,
                    where: str) -> tuple[SpatialModel, State]:
     """(model, state): the state at filling f on `domain` (a disk's part) whose dense phase is `where`
     ("centre", "ring", "corner x", "corner y": see `_where`) on the branch switched at the branch point of
-    the Neumann mode `mode` (a label of `Domain.neumann_modes`, e.g. "m = 0, l = 1"). Loaded."""
+    the Neumann mode `mode` (a label of `Domain.neumann_modes`, e.g. "m = 0, l = 1"). Loaded.
+    The branch is followed in f from 0.6 to SEARCH_ABOVE past f (at most 0.97): its last crossing of
+    f there is the state."""
     model, (point,) = _mode_points(params, domain, gamma, (mode,))
     try:
-        return model, _switched_state(model, point, f, where, (0.6, 0.97))
+        return model, _switched_state(model, point, f, where, (0.6, min(0.97, f + SEARCH_ABOVE)))
     finally:
         point.destroy()
 

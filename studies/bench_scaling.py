@@ -42,6 +42,7 @@ from bifurcation import io
 from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import LinearSystem
+from bifurcation.resources import blas_library
 from forms.parameters import preset
 from forms.spatial import Domain, spatial_model
 
@@ -199,6 +200,9 @@ def main(argv=None) -> dict:
     if args.repeats < 1:
         parser.error(f"--repeats {args.repeats} must be >= 1")
     root = io.is_root()
+    blas = blas_library()
+    if root:
+        print(f"BLAS: {blas or 'unknown'}", flush=True)
     entries = []
     for unknowns in sorted(args.unknowns):
         entry = measure(unknowns, args.repeats, args.strategies, args.eigen)
@@ -216,7 +220,8 @@ def main(argv=None) -> dict:
                   f"{memory['rank_max_mb']:.0f} MB per rank, {memory['total_mb']:.0f} MB in all", flush=True)
     sizes = [e["unknowns"] for e in entries]
     fits = {key: exponent(sizes, [e[key]["median"] for e in entries]) for key in _timings(entries[0])}
-    result = {"ranks": MPI.COMM_WORLD.size, "filling": FILLING, "gamma": GAMMA, "sizes": entries, "exponents": fits}
+    result = {"ranks": MPI.COMM_WORLD.size, "filling": FILLING, "gamma": GAMMA, "blas": blas, "sizes": entries,
+              "exponents": fits}
     if root:
         print("fitted exponents a of t ~ N^a: " + ", ".join(f"{key} {value:.2f}" for key, value in fits.items()))
         args.out.mkdir(parents=True, exist_ok=True)

@@ -31,9 +31,11 @@ from studies._common import run_study
 
 GAMMA = 0.9
 CELLS_PER_DIAMETER = 2
-# A factorisation of the 2D P2 bordered matrix costs some 20 solves at 1e5 unknowns: the corrector
-# keeps it across iterates and points (GMRES on the current matrix, the same branch to round-off)
-LINEAR_SOLVER = LinearSolverSettings(reuse_factor=True, reuse_budget=16)
+# A fresh factorisation at every iterate: on OpenBLAS one costs some 7 solves at 1e5 unknowns, and
+# keeping it across iterates (reuse_factor, GMRES on the current matrix) no longer pays. The D = 160
+# P2 branch, two runs side by side: 296 s fresh, 349 s reused (on the reference BLAS, where a
+# factorisation cost some 20 solves, reuse had won: 918 s against 1107 s)
+LINEAR_SOLVER = LinearSolverSettings()
 log = logging.getLogger(__name__)
 
 
