@@ -277,6 +277,7 @@ def _describe(error: OSError) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns the exit status (0; 2 for bad input, 3 for no convergence, 1 for
     a fault of the machine)."""
+    io.single_node_mpi()
     root = io.is_root()
     handler, petsc = None, None
     try:

@@ -7,7 +7,8 @@ import os
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["world", "under_mpi_launcher", "is_root", "to_jsonable", "dumps", "write_atomic", "write_json"]
+__all__ = ["world", "under_mpi_launcher", "single_node_mpi", "is_root", "to_jsonable", "dumps", "write_atomic",
+           "write_json", "SINGLE_NODE_MPI"]
 
 
 # Set by the MPI launchers (Open MPI, MPICH/Hydra, PMIx) in every process they start.
@@ -18,6 +19,23 @@ def under_mpi_launcher() -> bool:
     """True in a process started by mpirun/mpiexec. Outside one, a process is a rank-0 singleton
     and needs no MPI: importing mpi4py.MPI alone takes about a quarter of a second."""
     return any(name in os.environ for name in _LAUNCHER_VARIABLES)
+
+
+# Open MPI on one node: the shared-memory transport named, so that MPI_Init does not probe for
+# network ones (UCX), and a process started without a launcher kept as its own singleton.
+# MPI_Init took 0.07 s instead of 0.42 s with Debian 12's Open MPI 4.1, and 0.57 s instead of
+# 1.68 s with Debian unstable's Open MPI 5; Debian 13's took 0.20 s either way.
+SINGLE_NODE_MPI = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self,vader", "OMPI_MCA_osc": "^ucx",
+                   "OMPI_MCA_ess_singleton_isolated": "1"}
+
+
+def single_node_mpi(launched: bool = False) -> None:
+    """Set SINGLE_NODE_MPI as defaults in the environment (a value already there wins), before MPI
+    is initialised: in a process no launcher started (a singleton is alone on its node by
+    definition), or with `launched` where the caller knows every rank is on this node."""
+    if launched or not under_mpi_launcher():
+        for name, value in SINGLE_NODE_MPI.items():
+            os.environ.setdefault(name, value)
 
 
 def world():

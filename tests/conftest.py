@@ -10,16 +10,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference.py
 
-# The suite runs on one node: Open MPI's shared-memory transport alone, with no probe for network
-# ones (UCX), and a process started without mpirun kept as its own singleton. Open MPI 4.1's
-# MPI_Init (Debian 12) then takes 0.07 s instead of 0.42 s, in each of the suite's ~150 processes
-# and each rank they start. Open MPI 5 accepts the same settings: on Debian 13 it takes 0.20 s
-# either way, on Debian unstable 0.57 s instead of 1.68 s. Set before anything initialises MPI (the workers, every subprocess and
-# mpirun's ranks inherit it); a value already in the environment wins.
-SINGLE_NODE_MPI = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self,vader", "OMPI_MCA_osc": "^ucx",
-                   "OMPI_MCA_ess_singleton_isolated": "1"}
-for _name, _value in SINGLE_NODE_MPI.items():
-    os.environ.setdefault(_name, _value)
+# The suite runs on one node: Open MPI's single-node settings (`bifurcation.io.SINGLE_NODE_MPI`)
+# for every process, the ranks that mpirun starts included, set before anything initialises MPI.
+# In each of the suite's ~150 processes MPI_Init takes 0.07 s instead of 0.42 s on Debian 12.
+from bifurcation.io import single_node_mpi  # noqa: E402  (no MPI in it)
+
+single_node_mpi(launched=True)
 
 
 @pytest.fixture
