@@ -277,7 +277,9 @@ def _describe(error: OSError) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns the exit status (0; 2 for bad input, 3 for no convergence, 1 for
     a fault of the machine)."""
-    io.single_node_mpi()
+    # MPI is initialised inside (by dolfinx, PETSc): with the single-node settings in a process no
+    # launcher started, removed again at the end so that nothing the caller starts later inherits them
+    single_node = [] if "mpi4py.MPI" in sys.modules else io.single_node_mpi()
     root = io.is_root()
     handler, petsc = None, None
     try:
@@ -331,4 +333,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             logging.getLogger().removeHandler(handler)
         if petsc is not None:
             petsc.clear()
+        for name in single_node:
+            os.environ.pop(name, None)
     return 0

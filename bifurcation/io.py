@@ -29,13 +29,17 @@ SINGLE_NODE_MPI = {"OMPI_MCA_pml": "ob1", "OMPI_MCA_btl": "self,vader", "OMPI_MC
                    "OMPI_MCA_ess_singleton_isolated": "1"}
 
 
-def single_node_mpi(launched: bool = False) -> None:
-    """Set SINGLE_NODE_MPI as defaults in the environment (a value already there wins), before MPI
-    is initialised: in a process no launcher started (a singleton is alone on its node by
-    definition), or with `launched` where the caller knows every rank is on this node."""
-    if launched or not under_mpi_launcher():
-        for name, value in SINGLE_NODE_MPI.items():
-            os.environ.setdefault(name, value)
+def single_node_mpi(launched: bool = False) -> list[str]:
+    """Set SINGLE_NODE_MPI as defaults in the environment (a value already there wins, which is how
+    to choose others), before MPI is initialised: in a process no launcher started (a singleton is
+    alone on its node by definition), or with `launched` where the caller knows every rank is on
+    this node. Returns the names it set."""
+    if under_mpi_launcher() and not launched:
+        return []
+    added = [name for name in SINGLE_NODE_MPI if name not in os.environ]
+    for name in added:
+        os.environ[name] = SINGLE_NODE_MPI[name]
+    return added
 
 
 def world():

@@ -394,12 +394,12 @@ class DirectSolver:
     factorisation, and solves run right-preconditioned GMRES on the current M with it, down to the
     relative residual of that factorisation's own last solve (at least REUSE_RTOL): along a branch
     M changes little from one Newton iterate and one point to the next, and a numeric
-    factorisation costs many solves (a 2D P2 quarter-disk, 94046 unknowns, on the reference BLAS:
-    1.29 s against 0.059 s; on OpenBLAS 0.26 s against 0.035 s, where reuse no longer pays). M is
-    factorised afresh at the next `factor` once the solves since the last
-    factorisation have taken more than `settings.reuse_budget` iterations beyond one each, and at
-    once, inside the solve, when GMRES's rate cannot reach its tolerance within
-    REUSE_MAX_ITERATIONS. Every decision follows iteration counts, never timings, so that a run
+    factorisation costs many solves: on a 2D P2 quarter-disk of 94046 unknowns, some 20 on Debian's
+    reference BLAS (0.76 s against 0.033 s), where it pays, but only some 7 on OpenBLAS (0.26 s
+    against 0.035 s), where it does not (docs/engine.md). M is factorised afresh at the next
+    `factor` once the solves since the last factorisation have taken more than
+    `settings.reuse_budget` iterations beyond one each, and at once, inside the solve, when
+    GMRES's rate cannot reach its tolerance within REUSE_MAX_ITERATIONS. Every decision follows iteration counts, never timings, so that a run
     repeats exactly. Newton still sees the exact Jacobian: only the linear solve is iterative.
     counts["factorisations"] counts the numeric factorisations, counts["reused_solves"] the
     solves done on an earlier M's; a factorisation made inside a solve counts as factor time."""

@@ -403,11 +403,12 @@ def switched_state(params: ModelParameters, domain: Domain, mode: str, f: float,
     """(model, state): the state at filling f on `domain` (a disk's part) whose dense phase is `where`
     ("centre", "ring", "corner x", "corner y": see `_where`) on the branch switched at the branch point of
     the Neumann mode `mode` (a label of `Domain.neumann_modes`, e.g. "m = 0, l = 1"). Loaded.
-    The branch is followed in f from 0.6 to SEARCH_ABOVE past f (at most 0.97): its last crossing of
-    f there is the state."""
+    The branch is followed in f from 0.6 to SEARCH_ABOVE past f or past the branch point, whichever
+    is higher (at most 0.97): its last crossing of f there is the state."""
     model, (point,) = _mode_points(params, domain, gamma, (mode,))
     try:
-        return model, _switched_state(model, point, f, where, (0.6, min(0.97, f + SEARCH_ABOVE)))
+        upper = min(0.97, max(f, point.value) + SEARCH_ABOVE)
+        return model, _switched_state(model, point, f, where, (0.6, upper))
     finally:
         point.destroy()
 
@@ -450,8 +451,8 @@ def quarter_disk_states(params: ModelParameters, diameter: float, cells: int, f:
     """The quarter-disk's states of `kinds` ("wall pair", "centre", "ring") at filling f (P1, cell size
     diameter/cells): (model, {kind: state}).
 
-    "wall pair": the m = 2 branch point's half whose cluster sits at the corner on the x-axis, after its
-    last fold. "centre" and "ring": Newton at fixed f from the 1D flat front (`forms.round_cluster.flat_front`)
+    "wall pair": the m = 2 branch point's half whose cluster sits at the corner on the x-axis, at its
+    last crossing of f below f + SEARCH_ABOVE (`switched_state`). "centre" and "ring": Newton at fixed f from the 1D flat front (`forms.round_cluster.flat_front`)
     bent round, dense inside (a round cluster, as `forms.round_cluster.centred_cluster` enters it) or
     outside (a ring). Why not the m = 0 branch point's halves: on a disk of diameter 40 its ring half is a
     ring of order-one contrast only near the branch point; within 0.02 in f it breaks up into clusters

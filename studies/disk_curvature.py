@@ -22,7 +22,6 @@ import sys
 import numpy as np
 
 from bifurcation.errors import ConvergenceError
-from bifurcation.linear_solvers import LinearSolverSettings
 from forms.area_rule import binodal
 from forms.parameters import preset
 from forms.round_cluster import centred_cluster, curvature_fit, fit_window, flat_front, formed
@@ -31,11 +30,6 @@ from studies._common import run_study
 
 GAMMA = 0.9
 CELLS_PER_DIAMETER = 2
-# A fresh factorisation at every iterate: on OpenBLAS one costs some 7 solves at 1e5 unknowns, and
-# keeping it across iterates (reuse_factor, GMRES on the current matrix) no longer pays. The D = 160
-# P2 branch, two runs side by side: 296 s fresh, 349 s reused (on the reference BLAS, where a
-# factorisation cost some 20 solves, reuse had won: 918 s against 1107 s)
-LINEAR_SOLVER = LinearSolverSettings()
 log = logging.getLogger(__name__)
 
 
@@ -52,8 +46,11 @@ def compute(points: int) -> dict:
     front = flat_front(params, GAMMA)
     for diameter, degree in cases:
         try:
+            # the default linear solver, a fresh factorisation at every iterate: on OpenBLAS one costs
+            # some 7 solves at 1e5 unknowns, too few for keeping it across iterates (reuse_factor) to
+            # pay; the D = 160 P2 branch took 296 s so, 349 s reused (two runs side by side)
             cluster = centred_cluster(params, diameter, int(CELLS_PER_DIAMETER * diameter), degree, GAMMA,
-                                      radius=0.5 * diameter / 2, front=front, linear_solver=LINEAR_SOLVER)
+                                      radius=0.5 * diameter / 2, front=front)
         except ConvergenceError as error:
             log.info("D = %g, P%d: %s", diameter, degree, error)
             data["cases"].append({"diameter": diameter, "degree": degree, "failed": str(error)})

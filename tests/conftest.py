@@ -7,14 +7,14 @@ from pathlib import Path
 
 import pytest
 
+from bifurcation.io import single_node_mpi
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference.py
 
 # The suite runs on one node: Open MPI's single-node settings (`bifurcation.io.SINGLE_NODE_MPI`)
 # for every process, the ranks that mpirun starts included, set before anything initialises MPI.
 # In each of the suite's ~150 processes MPI_Init takes 0.07 s instead of 0.42 s on Debian 12.
-from bifurcation.io import single_node_mpi  # noqa: E402  (no MPI in it)
-
 single_node_mpi(launched=True)
 
 

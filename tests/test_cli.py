@@ -92,33 +92,51 @@ def test_under_mpirun_only_rank_0_prints():
     assert len([line for line in bad.stderr.splitlines() if "granular-bif: error" in line]) == 1
 
 
-@pytest.mark.mpirun
-def test_single_node_mpi_settings_are_defaults_for_singletons_and_mpi_starts_with_them(monkeypatch):
+LAUNCHERS = ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK")
+
+
+def test_single_node_mpi_settings_are_defaults_set_for_a_run_outside_a_launcher(monkeypatch):
     import os
 
+    import bifurcation.cli
     from bifurcation import io
 
-    launchers = ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK")
-    clean = {name: value for name, value in run_env().items() if name not in io.SINGLE_NODE_MPI and name not in launchers}
-    for name in (*io.SINGLE_NODE_MPI, *launchers):
+    for name in (*io.SINGLE_NODE_MPI, *LAUNCHERS):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("OMPI_MCA_btl", "self,tcp")  # the user's own choice stays
     monkeypatch.setenv("PMIX_RANK", "0")  # under a launcher ranks may be on other nodes: nothing is set
-    io.single_node_mpi()
-    assert "OMPI_MCA_pml" not in os.environ
+    assert io.single_node_mpi() == [] and "OMPI_MCA_pml" not in os.environ
     monkeypatch.delenv("PMIX_RANK")
-    io.single_node_mpi()
+    assert sorted(io.single_node_mpi()) == sorted(set(io.SINGLE_NODE_MPI) - {"OMPI_MCA_btl"})
     assert os.environ["OMPI_MCA_btl"] == "self,tcp" and os.environ["OMPI_MCA_pml"] == "ob1"
-    # MPI initialises with them, alone and under mpirun (an Open MPI that rejected one would abort
-    # in MPI_Init, as Open MPI 5 does for osc = pt2pt): a collective across the ranks counts them
+    # the command sets them for its run (MPI starts inside it) and removes them afterwards; where
+    # MPI is already initialised they would change nothing, and it sets none
+    for name in io.SINGLE_NODE_MPI:
+        monkeypatch.delenv(name, raising=False)
+    seen = []
+    real = bifurcation.cli.load_commands
+    monkeypatch.setattr(bifurcation.cli, "load_commands", lambda: seen.append(os.environ.get("OMPI_MCA_pml")) or real())
+    monkeypatch.delitem(sys.modules, "mpi4py.MPI", raising=False)
+    assert bifurcation.cli.main(["homogeneous", "--f", "0.5", "--json"]) == 0
+    monkeypatch.setitem(sys.modules, "mpi4py.MPI", object())
+    assert bifurcation.cli.main(["homogeneous", "--f", "0.5", "--json"]) == 0
+    assert seen == ["ob1", None] and not any(name in os.environ for name in io.SINGLE_NODE_MPI)
+
+
+@pytest.mark.mpirun
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="needs mpirun")
+def test_mpi_starts_with_the_single_node_settings_alone_and_under_mpirun():
+    # an Open MPI that rejected one of them would abort in MPI_Init (Open MPI 5 does for osc =
+    # pt2pt): a collective across the ranks counts them
+    from bifurcation import io
+
+    env = {**{name: value for name, value in run_env().items() if name not in LAUNCHERS}, **io.SINGLE_NODE_MPI}
     code = "from mpi4py import MPI; count = MPI.COMM_WORLD.allreduce(1); MPI.COMM_WORLD.rank or print(count)"
-    env = {**clean, **io.SINGLE_NODE_MPI}
     alone = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert alone.returncode == 0 and alone.stdout.split() == ["1"], alone.stderr
-    if shutil.which("mpirun") is not None:
-        ranks = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c",
-                                code], env=env, capture_output=True, text=True, timeout=120)
-        assert ranks.returncode == 0 and ranks.stdout.split() == ["2"], ranks.stderr
+    ranks = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", code],
+                           env=env, capture_output=True, text=True, timeout=120)
+    assert ranks.returncode == 0 and ranks.stdout.split() == ["2"], ranks.stderr
 
 
 def test_no_convergence_exits_3_with_one_line(monkeypatch, capsys):

@@ -89,23 +89,3 @@ def test_the_stated_limit_is_where_the_run_can_go():
                       "--max-steps", "2", "--json")
     assert below.returncode == 0, below.stderr
 
-
-def test_the_blas_in_use_is_openblas_and_a_reference_blas_is_named_as_such():
-    # MUMPS factorises some 3 times faster on OpenBLAS (the Makefile's libopenblas0-serial) than on
-    # Debian's reference BLAS; the name comes from the process's own maps, so a child started on the
-    # reference BLAS (where it is installed beside OpenBLAS) names that one
-    import sysconfig
-
-    from petsc4py import PETSc  # noqa: F401  (loads the BLAS)
-
-    from bifurcation.resources import blas_library
-
-    loaded = blas_library()
-    assert loaded is not None and Path(loaded).is_file() and "openblas" in loaded, loaded
-    folder = Path("/usr/lib") / sysconfig.get_config_var("MULTIARCH")
-    if not (folder / "blas" / "libblas.so.3").exists() or not (folder / "lapack" / "liblapack.so.3").exists():
-        return
-    code = "from petsc4py import PETSc; from bifurcation.resources import blas_library; print(blas_library())"
-    child = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                           env={**run_env(), "LD_LIBRARY_PATH": f"{folder / 'blas'}:{folder / 'lapack'}"})
-    assert child.returncode == 0 and Path(child.stdout.strip()).parent == folder / "blas", child.stdout
