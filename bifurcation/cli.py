@@ -277,9 +277,10 @@ def _describe(error: OSError) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns the exit status (0; 2 for bad input, 3 for no convergence, 1 for
     a fault of the machine)."""
-    # MPI is initialised inside (by dolfinx, PETSc): with the single-node settings in a process no
-    # launcher started, removed again at the end so that nothing the caller starts later inherits them
-    single_node = [] if "mpi4py.MPI" in sys.modules else io.single_node_mpi()
+    # MPI is initialised inside (by dolfinx, PETSc): with the single-node settings where no launcher
+    # started the process and MPI has not started yet, removed again at the end so that nothing the
+    # caller starts later inherits them
+    single_node = io.single_node_mpi()
     root = io.is_root()
     handler, petsc = None, None
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Callable
 
@@ -33,8 +34,9 @@ def single_node_mpi(launched: bool = False) -> list[str]:
     """Set SINGLE_NODE_MPI as defaults in the environment (a value already there wins, which is how
     to choose others), before MPI is initialised: in a process no launcher started (a singleton is
     alone on its node by definition), or with `launched` where the caller knows every rank is on
-    this node. Returns the names it set."""
-    if under_mpi_launcher() and not launched:
+    this node. Returns the names it set: none where MPI is already initialised (mpi4py.MPI
+    imported), where they would change nothing."""
+    if (under_mpi_launcher() and not launched) or "mpi4py.MPI" in sys.modules:
         return []
     added = [name for name in SINGLE_NODE_MPI if name not in os.environ]
     for name in added:

@@ -399,10 +399,11 @@ class DirectSolver:
     against 0.035 s), where it does not (docs/engine.md). M is factorised afresh at the next
     `factor` once the solves since the last factorisation have taken more than
     `settings.reuse_budget` iterations beyond one each, and at once, inside the solve, when
-    GMRES's rate cannot reach its tolerance within REUSE_MAX_ITERATIONS. Every decision follows iteration counts, never timings, so that a run
-    repeats exactly. Newton still sees the exact Jacobian: only the linear solve is iterative.
-    counts["factorisations"] counts the numeric factorisations, counts["reused_solves"] the
-    solves done on an earlier M's; a factorisation made inside a solve counts as factor time."""
+    GMRES's rate cannot reach its tolerance within REUSE_MAX_ITERATIONS. Every decision follows
+    iteration counts, never timings, so that a run repeats exactly. Newton still sees the exact
+    Jacobian: only the linear solve is iterative. counts["factorisations"] counts the numeric
+    factorisations, counts["reused_solves"] the solves done on an earlier M's; a factorisation
+    made inside a solve counts as factor time."""
 
     def __init__(self, J: PETSc.Mat, k: int, prefix: str, tdim: int, counts: dict, seconds: dict,
                  settings: LinearSolverSettings = LinearSolverSettings()):

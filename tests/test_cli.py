@@ -103,6 +103,7 @@ def test_single_node_mpi_settings_are_defaults_set_for_a_run_outside_a_launcher(
 
     for name in (*io.SINGLE_NODE_MPI, *LAUNCHERS):
         monkeypatch.delenv(name, raising=False)
+    monkeypatch.delitem(sys.modules, "mpi4py.MPI", raising=False)  # as in a process MPI has not started in
     monkeypatch.setenv("OMPI_MCA_btl", "self,tcp")  # the user's own choice stays
     monkeypatch.setenv("PMIX_RANK", "0")  # under a launcher ranks may be on other nodes: nothing is set
     assert io.single_node_mpi() == [] and "OMPI_MCA_pml" not in os.environ
@@ -110,13 +111,12 @@ def test_single_node_mpi_settings_are_defaults_set_for_a_run_outside_a_launcher(
     assert sorted(io.single_node_mpi()) == sorted(set(io.SINGLE_NODE_MPI) - {"OMPI_MCA_btl"})
     assert os.environ["OMPI_MCA_btl"] == "self,tcp" and os.environ["OMPI_MCA_pml"] == "ob1"
     # the command sets them for its run (MPI starts inside it) and removes them afterwards; where
-    # MPI is already initialised they would change nothing, and it sets none
+    # MPI is already initialised they would change nothing, and none is set
     for name in io.SINGLE_NODE_MPI:
         monkeypatch.delenv(name, raising=False)
     seen = []
     real = bifurcation.cli.load_commands
     monkeypatch.setattr(bifurcation.cli, "load_commands", lambda: seen.append(os.environ.get("OMPI_MCA_pml")) or real())
-    monkeypatch.delitem(sys.modules, "mpi4py.MPI", raising=False)
     assert bifurcation.cli.main(["homogeneous", "--f", "0.5", "--json"]) == 0
     monkeypatch.setitem(sys.modules, "mpi4py.MPI", object())
     assert bifurcation.cli.main(["homogeneous", "--f", "0.5", "--json"]) == 0
