@@ -312,9 +312,9 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
         if leaving:
             branch.stop_reason = "parameter bound"
-        elif result.iterations <= settings.easy_iterations:
+        elif result.iterations + result.estimated <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
-        elif result.iterations >= settings.hard_iterations:
+        elif result.iterations + result.estimated >= settings.hard_iterations:
             h = max(h * settings.shrink, settings.min_step)
         if checkpoint is not None:
             checkpoint.save(x, t, h, values, scale, branch)

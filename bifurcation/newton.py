@@ -451,18 +451,27 @@ class LinearSystem(AssembledSystem):
 
 
 CONVERGED = "converged"
+# The largest last solved step (relative to 1 + |x|) after which `correct` may accept without
+# solving the confirming step: J is then factorised within this of the accepted state, and the
+# tangent computed from it is as accurate (event tests and the fold's location use it).
+ESTIMATE_STEP_BOUND = 1e-8
 
 
 @dataclass(frozen=True)
 class NewtonResult:
     """`reason`: CONVERGED, "stalled: ..." (accepted at a stall; see `correct`) or why it failed;
-    `residual`: the scaled residual (`BorderedSystem.scaled_residual`) at the last iterate solved from."""
+    `residual`: the scaled residual (`BorderedSystem.scaled_residual`) at the last iterate solved from;
+    `iterations`: the Newton steps solved; `estimated`: the step that would have confirmed
+    convergence was not solved, its size being bounded below tolerance by the contraction of the
+    steps before it (see `correct`). `iterations + estimated` is then the count of steps a
+    corrector that solves every step would have taken."""
 
     state: State
     iterations: int
     converged: bool
     reason: str = CONVERGED
     residual: float = float("nan")
+    estimated: bool = False
 
     @property
     def stalled(self) -> bool:
@@ -478,7 +487,16 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
     step_tolerance (1 + |x|) and the scaled residual there (`system.scaled_residual()`, each
     equation against the size of its terms) below residual_tolerance: the step alone accepts a
     point whose residual is not small where J is nearly singular (the step is then small in the
-    directions J resolves and says nothing of the residual). Accepted at a stall (reason
+    directions J resolves and says nothing of the residual). Also converged, without solving the
+    confirming step (`estimated`), when the residual is below residual_tolerance and the steps
+    contract: with r = |dx_k| / |dx_(k-1)| < 1/2, the remaining error after x_k + dx_k is at
+    most |dx_k| r / (1 - r) for a contraction at least linear, and that bound is below
+    step_tolerance (1 + |x|). Newton from a continuation predictor typically takes steps of 1e-3,
+    1e-5, 1e-10, 1e-16 (relative): the fourth solve, a factorisation where J is factorised, only
+    confirms what the third step's contraction already bounds. The last solved step must also be
+    below ESTIMATE_STEP_BOUND (1 + |x|): J stays factorised at x_k, and the tangent at the
+    accepted point computed from it is accurate to about that.
+    Accepted at a stall (reason
     "stalled: ...") when the steps stop shrinking below sqrt(step_tolerance) (1 + |x|), at the
     round-off floor of the solve next to a branch point, and the scaled residual is below
     sqrt(residual_tolerance); such points are counted by the continuation. On return the
@@ -524,6 +542,11 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
         if size <= step_tolerance * reference and residual <= residual_tolerance:
             system.load(x)
             return NewtonResult(x, iteration, True, CONVERGED, residual)
+        ratio = size / previous  # 0 at the first iteration, whose contraction is unknown
+        if iteration >= 2 and residual <= residual_tolerance and size <= ESTIMATE_STEP_BOUND * reference \
+                and ratio <= 0.5 and size * ratio / (1.0 - ratio) <= step_tolerance * reference:
+            system.load(x)
+            return NewtonResult(x, iteration, True, CONVERGED, residual, estimated=True)
         # Next to a branch point the Jacobian is singular to within |lambda| and the component of
         # the solution along its kernel is fixed only to round-off/|lambda|: steps then stall at
         # that floor instead of shrinking. Below sqrt(tolerance) that is noise, not divergence.
