@@ -67,9 +67,10 @@ class BranchesSettings:
                       block elimination with hypre BoomerAMG on J, with refinement: the "krylov"
                       strategy of `bifurcation.linear_solvers`), or "auto": direct while its
                       factorisation fits in memory, iterative beyond. The iterative corrector is the
-                      faster on a homogeneous gas from about 1e5 unknowns (0.48 s against a floor of
-                      0.36 s per Newton iteration at 100,457 P1 unknowns, where a direct one took
-                      0.79 s: `studies.bench_scaling --unknowns 1e5 --strategies direct krylov`);
+                      faster on a homogeneous gas from about 1e5 unknowns (0.65 s against a floor of
+                      0.52 s per Newton iteration at 100,457 P1 unknowns, where a direct one took
+                      0.85 s on OpenBLAS: `studies.bench_scaling --unknowns 1e5 --strategies direct
+                      krylov`; 3.71 s against 6.09 s at 1,002,110 on 2 ranks);
                       on cluster states, whose cores reach eps ~ 1e-40, BoomerAMG needs
                       some 56 FGMRES iterations per solve, and the direct one is the faster wherever
                       it fits

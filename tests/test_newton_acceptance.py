@@ -72,3 +72,47 @@ def test_a_stalled_step_is_not_accepted_where_the_residual_is_not_small(noisy_re
 
     with pytest.raises(ConvergenceError, match="scaled residual"):
         _branch(newton_residual_tolerance=1e-20)
+
+
+def _confirming_step(system, state, row, target):
+    """The Newton step at `state` (solved, not estimated), relative to 1 + |state|."""
+    system.load(state)
+    system.residual()
+    system.jacobian()
+    f = system.b.copy()
+    f.scale(-1.0)
+    step = system.solve(row, f, -system.G, target - system.dot(row, state))
+    return system.norm(step) / (1.0 + system.norm(state))
+
+
+@pytest.mark.mpi
+def test_a_point_accepted_on_its_estimated_last_step_is_converged_to_the_step_tolerance():
+    # a natural-parameter step of Bratu from lambda = 1 to 1.1, as a continuation's predictor
+    # makes it: the steps contract quadratically (1e-1, 1e-4, 1e-9), so the fourth need not be
+    # solved; solving it must confirm the bound
+    from bifurcation.newton import LinearSystem, correct
+
+    system = LinearSystem(bratu_problem(200, lam=1.0), "lambda")
+    row = system.zero_state()
+    row.p = 1.0
+    start = correct(system, system.state(), row, 1.0)
+    result = correct(system, start.state, row, 1.1)
+    assert result.converged and result.estimated and result.reason == "converged"
+    assert result.iterations == 3 and result.residual <= 1e-10
+    assert _confirming_step(system, result.state, row, 1.1) <= 1e-10
+    system.destroy()
+
+
+@pytest.mark.mpi
+def test_estimating_the_last_step_saves_solves_and_moves_no_point(monkeypatch):
+    import bifurcation.newton as newton
+
+    estimated = _branch()
+    monkeypatch.setattr(newton, "ESTIMATE_STEP_BOUND", 0.0)  # every step solved
+    solved = _branch()
+    assert len(estimated.points) == len(solved.points) == 7
+    assert sum(p.newton_iterations for p in estimated.points) < sum(p.newton_iterations for p in solved.points)
+    for a, b in zip(estimated.points, solved.points):
+        assert a.parameters["lambda"] == pytest.approx(b.parameters["lambda"], abs=1e-10)
+        assert a.functionals["u_mean"] == pytest.approx(b.functionals["u_mean"], abs=1e-10)
+        assert a.step == b.step  # the step control sees the same Newton steps
