@@ -455,6 +455,9 @@ CONVERGED = "converged"
 # solving the confirming step: J is then factorised within this of the accepted state, and the
 # tangent computed from it is as accurate (event tests and the fold's location use it).
 ESTIMATE_STEP_BOUND = 1e-8
+# The contraction below which `correct` may bound the error left by the next step: well inside
+# the quadratic regime, and apart from the stall test (steps shrinking by less than 4 times).
+ESTIMATE_RATIO = 0.1
 
 
 @dataclass(frozen=True)
@@ -480,22 +483,25 @@ class NewtonResult:
 
 def correct(system: BorderedSystem, guess: State, row: State, target: float, max_iterations: int = 10,
             step_tolerance: float = 1e-10, residual_tolerance: float = 1e-10,
-            divergence_factor: float = 2.0) -> NewtonResult:
+            divergence_factor: float = 2.0, estimate: bool = True) -> NewtonResult:
     """Newton on F = 0, G = 0, <row, x> = target, from `guess` (not modified).
 
     Converged (reason CONVERGED) when, at one iterate, the weighted Newton step is below
     step_tolerance (1 + |x|) and the scaled residual there (`system.scaled_residual()`, each
     equation against the size of its terms) below residual_tolerance: the step alone accepts a
     point whose residual is not small where J is nearly singular (the step is then small in the
-    directions J resolves and says nothing of the residual). Also converged, without solving the
-    confirming step (`estimated`), when the residual is below residual_tolerance and the steps
-    contract: with r = |dx_k| / |dx_(k-1)| < 1/2, the remaining error after x_k + dx_k is at
-    most |dx_k| r / (1 - r) for a contraction at least linear, and that bound is below
-    step_tolerance (1 + |x|). Newton from a continuation predictor typically takes steps of 1e-3,
-    1e-5, 1e-10, 1e-16 (relative): the fourth solve, a factorisation where J is factorised, only
-    confirms what the third step's contraction already bounds. The last solved step must also be
-    below ESTIMATE_STEP_BOUND (1 + |x|): J stays factorised at x_k, and the tangent at the
-    accepted point computed from it is accurate to about that.
+    directions J resolves and says nothing of the residual). With `estimate`, also converged
+    without solving the confirming step (`estimated`) when the residual is below
+    residual_tolerance and the last two steps contract fast, r = |dx_k| / |dx_(k-1)| at most
+    ESTIMATE_RATIO: if the steps go on contracting at least that fast, the error left after
+    x_k + dx_k is at most |dx_k| r / (1 - r), and that bound must be below step_tolerance
+    (1 + |x|). From a continuation predictor the steps typically run 1e-3, 1e-5, 1e-10, 1e-16
+    (relative): the fourth solve, a factorisation with the direct solver, only confirms what the
+    third step's contraction bounds. The step is not saved at the last allowed iteration (a
+    corrector solving every step would fail there), nor where |dx_k| exceeds
+    ESTIMATE_STEP_BOUND (1 + |x|): J stays factorised at x_k, that close to the accepted point,
+    and the continuation's tangent there is solved with it. Event location passes
+    estimate=False, so that the tangent at a located event is solved with J at the event.
     Accepted at a stall (reason
     "stalled: ...") when the steps stop shrinking below sqrt(step_tolerance) (1 + |x|), at the
     round-off floor of the solve next to a branch point, and the scaled residual is below
@@ -542,11 +548,12 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
         if size <= step_tolerance * reference and residual <= residual_tolerance:
             system.load(x)
             return NewtonResult(x, iteration, True, CONVERGED, residual)
-        ratio = size / previous  # 0 at the first iteration, whose contraction is unknown
-        if iteration >= 2 and residual <= residual_tolerance and size <= ESTIMATE_STEP_BOUND * reference \
-                and ratio <= 0.5 and size * ratio / (1.0 - ratio) <= step_tolerance * reference:
-            system.load(x)
-            return NewtonResult(x, iteration, True, CONVERGED, residual, estimated=True)
+        if estimate and 2 <= iteration < max_iterations and residual <= residual_tolerance \
+                and 0.0 < size <= ESTIMATE_STEP_BOUND * reference and size <= ESTIMATE_RATIO * previous:
+            ratio = size / previous
+            if size * ratio / (1.0 - ratio) <= step_tolerance * reference:
+                system.load(x)
+                return NewtonResult(x, iteration, True, CONVERGED, residual, estimated=True)
         # Next to a branch point the Jacobian is singular to within |lambda| and the component of
         # the solution along its kernel is fixed only to round-off/|lambda|: steps then stall at
         # that floor instead of shrinking. Below sqrt(tolerance) that is noise, not divergence.

@@ -3,8 +3,9 @@
 2D Bratu on the unit square (P1, `--cells` x `--cells`), lambda = 1.0, 1.5, ..., 6.0 (below the
 fold at 6.808), each solve started from the previous solution, as natural-parameter
 continuation does. Both Newton methods stop on the step (dolfinx's "incremental" criterion,
-rtol 1e-10; the engine's step test at 1e-10 (1 + |x|) and its scaled residual at 1e-10), with
-the same linear solver:
+rtol 1e-10; the engine's step test at 1e-10 (1 + |x|) and its scaled residual at 1e-10, where
+the step may be one bounded by the contraction of the two before it and left unsolved:
+`newton.correct`), with the same linear solver:
 
 * `direct`: MUMPS LU (dolfinx: of J; the engine: of the bordered matrix, the parameter's row and
   column included: what arclength continuation needs);

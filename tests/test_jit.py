@@ -18,10 +18,21 @@ from conftest import run_env
 BRANCH = ["homogeneous-branch", "--max-steps", "1", "--json"]
 
 
-def _run(cache: Path, *args):
+def _run(cache: Path, *args, config: Path | None = None):
     env = {**run_env(), "XDG_CACHE_HOME": str(cache)}  # dolfinx's cache: $XDG_CACHE_HOME/fenics
+    if config is not None:
+        env["XDG_CONFIG_HOME"] = str(config)
     return subprocess.run([str(Path(sys.executable).parent / "granular-bif"), *args],
                           capture_output=True, text=True, env=env, timeout=180)
+
+
+def _short_timeout(folder: Path) -> Path:
+    """A user configuration in which dolfinx's JIT waits 1 s for an unfinished cache entry, in place
+    of FFCx's 10 s, under the file name of each dolfinx generation."""
+    for name in ("dolfinx_jit_parameters.json", "dolfinx_jit_options.json"):  # 0.5; 0.9 and later
+        (folder / "dolfinx").mkdir(parents=True, exist_ok=True)
+        (folder / "dolfinx" / name).write_text(json.dumps({"timeout": 1}))
+    return folder
 
 
 def _timeout(source: Path) -> TimeoutError:  # FFCx 0.5's message, verbatim but for the file
@@ -69,7 +80,8 @@ def test_an_interrupted_entry_is_compiled_again(first_run, tmp_path):
     past = time.time() - 2 * jit.STALE_AFTER_S
     for path in source.parent.glob(source.stem + ".*"):
         os.utime(path, (past, past))
-    again = _run(cache, *BRANCH, "--quiet")  # compiles the entry again, quietly
+    # compiles the entry again, quietly, after dolfinx's JIT has waited for it (1 s here)
+    again = _run(cache, *BRANCH, "--quiet", config=_short_timeout(tmp_path / "config"))
     assert again.returncode == 0, again.stderr
     (line,) = again.stderr.strip().splitlines()  # one warning, saying what was done
     assert f"removed {source}" in line

@@ -75,14 +75,14 @@ def test_a_stalled_step_is_not_accepted_where_the_residual_is_not_small(noisy_re
 
 
 def _confirming_step(system, state, row, target):
-    """The Newton step at `state` (solved, not estimated), relative to 1 + |state|."""
+    """(the Newton step at `state`, solved, relative to 1 + |state|; the scaled residual there)."""
     system.load(state)
     system.residual()
     system.jacobian()
     f = system.b.copy()
     f.scale(-1.0)
     step = system.solve(row, f, -system.G, target - system.dot(row, state))
-    return system.norm(step) / (1.0 + system.norm(state))
+    return system.norm(step) / (1.0 + system.norm(state)), system.scaled_residual()
 
 
 @pytest.mark.mpi
@@ -99,7 +99,8 @@ def test_a_point_accepted_on_its_estimated_last_step_is_converged_to_the_step_to
     result = correct(system, start.state, row, 1.1)
     assert result.converged and result.estimated and result.reason == "converged"
     assert result.iterations == 3 and result.residual <= 1e-10
-    assert _confirming_step(system, result.state, row, 1.1) <= 1e-10
+    step, residual = _confirming_step(system, result.state, row, 1.1)
+    assert step <= 1e-10 and residual <= 1e-10
     system.destroy()
 
 
@@ -116,3 +117,88 @@ def test_estimating_the_last_step_saves_solves_and_moves_no_point(monkeypatch):
         assert a.parameters["lambda"] == pytest.approx(b.parameters["lambda"], abs=1e-10)
         assert a.functionals["u_mean"] == pytest.approx(b.functionals["u_mean"], abs=1e-10)
         assert a.step == b.step  # the step control sees the same Newton steps
+
+
+class ScriptedSystem:
+    """A bordered system whose Newton steps have scripted sizes (all in the parameter) and whose
+    scaled residual before each solve is scripted too: what `correct` decides from them."""
+
+    parameter = "p"
+
+    def __init__(self, steps, residuals):
+        from petsc4py import PETSc
+
+        self.steps, self.residuals, self.solves = list(steps), list(residuals), 0
+        self.b = PETSc.Vec().createSeq(1, comm=PETSc.COMM_SELF)
+        self.G = np.zeros(0)
+
+    def load(self, state):
+        pass
+
+    def residual(self):
+        pass
+
+    def jacobian(self):
+        pass
+
+    def scaled_residual(self):
+        return self.residuals[self.solves]
+
+    def dot(self, a, b):
+        return a.p * b.p
+
+    def norm(self, a):
+        return abs(a.p)
+
+    def solve(self, row, f, g, h=0.0):
+        from bifurcation.newton import State
+
+        size = self.steps[self.solves]
+        self.solves += 1
+        return State(self.b.duplicate(), np.zeros(0), size)
+
+
+def _scripted(steps, residuals, **settings):
+    from bifurcation.newton import State, correct
+
+    system = ScriptedSystem(steps, residuals)
+    start = State(system.b.duplicate(), np.zeros(0), 0.0)
+    return correct(system, start, start, 0.0, **settings), system.solves
+
+
+QUADRATIC = [1e-3, 1e-5, 5e-10, 1e-18]  # the third step is above the tolerance, its contraction far below
+
+
+def test_a_quadratic_contraction_saves_the_confirming_solve():
+    result, solves = _scripted(QUADRATIC, [1e-5, 1e-8, 1e-12, 1e-16])
+    assert result.converged and result.estimated and result.iterations == solves == 3
+    assert result.state.p == pytest.approx(sum(QUADRATIC[:3]), rel=1e-15)  # x_3 + dx_3, the step applied
+
+
+@pytest.mark.parametrize("steps, solves, stalled", [
+    ([1e-8, 3e-9, 9e-10, 2.7e-10, 8.1e-11], 3, True),  # 3.3 times per step: the stall test's, as before
+    ([1e-8, 2e-9, 4e-10, 8e-11], 4, False),  # 5 times: solved until a step is below the tolerance
+    # 6.6 times: the bound 5e-10 r / (1 - r) = 8.9e-11 would pass, the ratio is above ESTIMATE_RATIO
+    ([2e-8, 3.3e-9, 5e-10, 7.5e-11], 4, False),
+])
+def test_a_slow_contraction_gives_no_estimate(steps, solves, stalled):
+    result, solved = _scripted(steps, [1e-12] * len(steps))
+    assert result.converged and not result.estimated
+    assert solved == result.iterations == solves and result.stalled == stalled
+
+
+def test_no_estimate_where_the_residual_is_above_its_tolerance_or_at_the_last_iteration():
+    result, solves = _scripted(QUADRATIC, [1e-5, 1e-8, 1e-9, 1e-16])  # residual 1e-9 at x_3
+    assert result.converged and not result.estimated and solves == 4
+    result, solves = _scripted(QUADRATIC, [1e-5, 1e-8, 1e-12, 1e-16], max_iterations=3)
+    assert not result.converged and solves == 3  # a corrector solving every step fails there too
+    result, solves = _scripted(QUADRATIC, [1e-5, 1e-8, 1e-12, 1e-16], estimate=False)
+    assert result.converged and not result.estimated and solves == 4
+
+
+def test_no_estimate_from_a_step_above_the_bound_the_tangent_needs():
+    from bifurcation.newton import ESTIMATE_STEP_BOUND
+
+    steps = [1e-1, 3 * ESTIMATE_STEP_BOUND, 1e-14]  # contraction 3e-7, the bound 1e-14: only the size forbids
+    result, solves = _scripted(steps, [1e-5, 1e-12, 1e-16])
+    assert result.converged and not result.estimated and solves == 3
