@@ -25,6 +25,16 @@ def comm():
     return MPI.COMM_WORLD
 
 
+@pytest.fixture
+def several_ranks():
+    """For a test that compares a result on all ranks with each rank's alone: on one rank both are
+    the same computation, so such a test runs under mpirun only (make test-mpi)."""
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares all ranks with one rank alone: meaningful under mpirun -n 2 (make test-mpi)")
+
+
 def run_env():
     """Environment for subprocesses: the installed console script next to this interpreter first."""
     env = dict(os.environ)

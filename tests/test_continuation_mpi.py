@@ -34,7 +34,7 @@ def test_fold_is_the_same_on_1_2_3_ranks(dim, cells):
 
 
 @pytest.mark.mpi
-def test_distributed_branch_matches_each_rank_alone(comm):
+def test_distributed_branch_matches_each_rank_alone(comm, several_ranks):
     # The whole suite's communicator against COMM_SELF on every rank: same points, same fold.
     from mpi4py import MPI
 
@@ -53,7 +53,7 @@ def test_distributed_branch_matches_each_rank_alone(comm):
 
 
 @pytest.mark.mpi
-def test_distributed_fold_curve_matches_each_rank_alone(comm):
+def test_distributed_fold_curve_matches_each_rank_alone(comm, several_ranks):
     # Transposed solves and second derivatives under MPI: the fold curve of Bratu with a source.
     from mpi4py import MPI
 

@@ -70,7 +70,7 @@ def test_fold_curve_converges_at_the_elements_rate(degree, cells, order):
 
 
 @pytest.mark.mpi
-def test_curves_distributed_equal_serial():
+def test_curves_distributed_equal_serial(several_ranks):
     settings = FiniteSizeSettings(gamma_min=0.85, gamma_max=0.95, points=3)
     domain = _interval(100, 1)
     distributed = finite_size_diagram(PARAMS, domain, settings, comm=MPI.COMM_WORLD)

@@ -119,7 +119,7 @@ def test_command_in_gamma_writes_its_json_and_figures(tmp_path):
 
 
 @pytest.mark.mpi
-def test_branch_points_in_gamma_distributed_equal_serial():
+def test_branch_points_in_gamma_distributed_equal_serial(several_ranks):
     settings = BranchesSettings(param="gamma", f=FILLING, gamma_start=0.945, gamma_stop=0.92, switch=False)
     domain = Domain(1, "interval", LENGTH, None, 50, 1)
     distributed = branches(PARAMS, domain, settings, comm=MPI.COMM_WORLD)

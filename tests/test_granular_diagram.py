@@ -293,7 +293,7 @@ def _close(a, b) -> bool:
 
 
 @pytest.mark.mpi
-def test_the_diagram_is_the_same_on_one_rank_and_on_all():
+def test_the_diagram_is_the_same_on_one_rank_and_on_all(several_ranks):
     """On every rank the diagram computed alone (COMM_SELF) and together (COMM_WORLD): under
     mpirun -n 2 the serial and the parallel diagram."""
     from mpi4py import MPI

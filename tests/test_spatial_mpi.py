@@ -54,7 +54,7 @@ def test_branch_points_are_the_same_on_1_2_3_ranks(args):
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("dim", [1, 2])
-def test_distributed_spectrum_and_branch_point_match_each_rank_alone(comm, dim):
+def test_distributed_spectrum_and_branch_point_match_each_rank_alone(comm, dim, several_ranks):
     from mpi4py import MPI
 
     from bifurcation.continuation import ContinuationSettings, continuation
