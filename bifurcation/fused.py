@@ -36,15 +36,34 @@ __all__ = ["FusedForms", "NotFusable"]
 _INTEGRAL_TYPES = ("cell", "exterior_facet")
 
 
-def _linearisation(problem: BifurcationProblem, parameter: str):
-    """The UFL forms of one Newton iteration: ([F, F_s.., F_p, G_u..], [G.., G_s (row-major).., G_p..])."""
+class _Layout:
+    """Where each piece of a Newton iteration sits among the fused form's components, for m
+    scalars: F; the border columns dF/ds_1 .. dF/ds_m, dF/dp; the constraint rows dG_1/du ..
+    dG_m/du; then the scalars G_1 .. G_m, dG_j/ds_k (row-major) and dG_j/dp. The forms are built
+    (`_linearisation`) and read back (`FusedForms`) from these indices alone."""
+
+    def __init__(self, m: int):
+        self.residual = 0
+        self.columns = range(1, m + 2)  # the last one dF/dp
+        self.rows = range(m + 2, 2 * m + 2)
+        self.G = range(2 * m + 2, 3 * m + 2)
+        self.G_s = range(3 * m + 2, 3 * m + 2 + m * m)
+        self.G_p = range(3 * m + 2 + m * m, 4 * m + 2 + m * m)
+        self.vectors = 2 * m + 2  # the components below are vectors (test function v), the rest scalars
+        self.size = 4 * m + 2 + m * m
+
+
+def _linearisation(problem: BifurcationProblem, parameter: str) -> list:
+    """The UFL forms of one Newton iteration, in the order of `_Layout`."""
     m = problem.n_scalars
-    form = problem.linearisation
-    vectors = [form(("F",)), *(form(("F_s", k)) for k in range(m)), form(("F_p", parameter)),
-               *(form(("G_u", j)) for j in range(m))]
-    values = [*(form(("G", j)) for j in range(m)), *(form(("G_s", j, k)) for j in range(m) for k in range(m)),
-              *(form(("G_p", parameter, j)) for j in range(m))]
-    return vectors, values
+    form, layout = problem.linearisation, _Layout(m)
+    pieces = {layout.residual: ("F",), layout.columns[m]: ("F_p", parameter)}
+    pieces.update({layout.columns[k]: ("F_s", k) for k in range(m)})
+    pieces.update({layout.rows[j]: ("G_u", j) for j in range(m)})
+    pieces.update({layout.G[j]: ("G", j) for j in range(m)})
+    pieces.update({layout.G_s[j * m + k]: ("G_s", j, k) for j in range(m) for k in range(m)})
+    pieces.update({layout.G_p[j]: ("G_p", parameter, j) for j in range(m)})
+    return [form(pieces[i]) for i in range(layout.size)]
 
 
 class NotFusable(InputError):
@@ -95,6 +114,7 @@ class FusedForms:
         self._coefficients, self._constants = ufl_form.coefficients(), ufl_form.constants()
         self.vector = _compat.assemble.create_vector(self.form)
         self._owned = problem.u.function_space.dofmap.index_map.size_local
+        self._layout = _Layout(self.m)
         self.G, self.D = np.zeros(self.m), np.zeros((self.m, self.m + 1))
         self._state: list | None = None
         self.passes = 0
@@ -112,22 +132,23 @@ class FusedForms:
             local.set(0.0)
         _compat.assemble.assemble_vector(self.vector, self.form)
         self.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        layout = self._layout
         owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
-        values = self.problem.comm.allreduce(owned[:, 2 * m + 2:].sum(axis=0), op=MPI.SUM)
-        self.G = values[:m]
-        self.D = np.hstack([values[m: m + m * m].reshape(m, m), values[m + m * m:].reshape(m, 1)])
+        values = self.problem.comm.allreduce(owned[:, layout.vectors:].sum(axis=0), op=MPI.SUM)
+        scalar = lambda indices: values[[i - layout.vectors for i in indices]]
+        self.G = scalar(layout.G)
+        self.D = np.hstack([scalar(layout.G_s).reshape(m, m), scalar(layout.G_p).reshape(m, 1)])
         self._state = self._loaded_state()
         self.passes += 1
 
-    # the components: [F, dF/ds_1 .. dF/ds_m, dF/dp, dG_1/du .. dG_m/du, the scalars]
     def copy_residual(self, out: PETSc.Vec) -> None:
-        self._copy(0, out)
+        self._copy(self._layout.residual, out)
 
     def copy_column(self, k: int, out: PETSc.Vec) -> None:
-        self._copy(1 + k, out)
+        self._copy(self._layout.columns[k], out)
 
     def copy_row(self, j: int, out: PETSc.Vec) -> None:
-        self._copy(self.m + 2 + j, out)
+        self._copy(self._layout.rows[j], out)
 
     def _copy(self, i: int, out: PETSc.Vec) -> None:
         """Component i's owned entries into out, its ghost entries zero: a caller that adds into the
@@ -145,8 +166,8 @@ class FusedForms:
 
 def _fused_form(problem: BifurcationProblem, parameter: str):
     """(compiled form, number of components, its UFL form) on a blocked space built for it."""
-    vectors, values = _linearisation(problem, parameter)
-    components = vectors + values
+    components = _linearisation(problem, parameter)
+    vectors = _Layout(problem.n_scalars).vectors
     _check_fusable(problem, components)
     V = problem.u.function_space
     W = _compat.blocked_space(V, len(components))
@@ -157,7 +178,7 @@ def _fused_form(problem: BifurcationProblem, parameter: str):
     for i, form in enumerate(components):
         if form.empty():
             continue
-        if i < len(vectors):
+        if i < vectors:
             piece = ufl.replace(form, {form.arguments()[0]: w[i]})
         else:
             piece = map_integrands(lambda integrand, i=i: integrand * w[i], form)
