@@ -134,7 +134,7 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         """(s, crossing value, state) corrected at arclength s, from the secant guess through a and b."""
         weight = (s - a[0]) / (b[0] - a[0])
         guess = a[2].copy().scale(1.0 - weight).axpy(weight, b[2])
-        result = correct(system, guess, t, base + s, **newton)
+        result = correct(system, guess, t, base + s, **{**newton, "estimate": False})
         guess.destroy()
         if not result.converged:
             # where the branch bends strongly between x and y the chord strays from it; the tangent
@@ -142,7 +142,8 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
             # point Newton converges only linearly, its first steps may grow: let it run longer
             result.state.destroy()
             guess = x.copy().axpy(s, t)
-            result = correct(system, guess, t, base + s, **{**newton, "max_iterations": 40, "divergence_factor": 20.0})
+            result = correct(system, guess, t, base + s, **{**newton, "max_iterations": 40, "divergence_factor": 20.0,
+                                                            "estimate": False})
             guess.destroy()
         if not result.converged:
             raise ConvergenceError(f"branch point location at {system.parameter} = {result.state.p:.12g}: {result.reason}")

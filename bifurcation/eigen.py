@@ -100,6 +100,9 @@ from bifurcation.problem import BifurcationProblem, diff_constant, scaled_form
 __all__ = ["StabilitySettings", "Stability", "StabilitySolver", "Mode"]
 
 log = logging.getLogger(__name__)
+# A failed eigen-solve is tried once more, with the direct solver with its shift moved by this
+# much of the last window
+RETRY_SHIFT = 1e-6
 _assemble = _compat.assemble
 SYMMETRY_TOLERANCE = 1e-8  # relative: see StabilitySolver._symmetric
 CANDIDATES = 1e-4  # relative to the window: the pairs whose floor is computed (see the module's doc)
@@ -214,32 +217,16 @@ class StabilitySolver:
         self.D = np.zeros((self.m, self.m))
         self.A = BorderedMatrix(self.J, self.m)
         self.B = BorderedMatrix(self.M, self.m)
-        self.eps = SLEPc.EPS().create(problem.comm)
-        self.eps.setOptionsPrefix(settings.prefix)
-        self.eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
-        self.eps.setType(SLEPc.EPS.Type.KRYLOVSCHUR)
-        self.eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
-        self.eps.setTarget(settings.target)
-        self.eps.setTolerances(settings.tolerance, settings.max_iterations)
-        st = self.eps.getST()
-        st.setType(SLEPc.ST.Type.SINVERT)
-        ksp = st.getKSP()
-        ksp.setType("preonly")
-        pc = ksp.getPC()
         self.direct = settings.linear_solver.strategy == "direct"
         self._mumps: dict = {}
         self._inner = self._shifted = self._field = None
+        self._factorization = None
         if self.direct:
-            pc.setType("lu")
-            solver = shift_invert_factorization(problem.comm, problem.u.function_space.mesh.topology.dim,
-                                                self.J.getSize()[0])
-            pc.setFactorSolverType(solver)
-            if solver == "mumps":  # given only where read: PETSc reports options set and never read
+            self._factorization = shift_invert_factorization(problem.comm, problem.u.function_space.mesh.topology.dim,
+                                                             self.J.getSize()[0])
+            if self._factorization == "mumps":  # given only where read: PETSc reports options set and never read
                 self._mumps = SHIFT_INVERT_MUMPS
         else:
-            st.setMatMode(SLEPc.ST.MatMode.SHELL)  # A - target B is never formed: the seam applies its inverse
-            pc.setType(PETSc.PC.Type.PYTHON)
-            pc.setPythonContext(_SeamInverse(self))
             self._shifted = self.J if settings.target == 0 else self.J.duplicate()
             self.inner_counts = {"factor": 0, "solve": 0}
             self.inner_seconds = {"factor": 0.0, "solve": 0.0}
@@ -247,15 +234,16 @@ class StabilitySolver:
                                           problem.u.function_space.mesh.topology.dim, self.inner_counts,
                                           self.inner_seconds)
             self._field = self.b.duplicate()
+        self.eps = self._new_eps()
         self.K = BorderedMatrix(self.J, self.m)
         self._inertia_ksp = None
         self.nev = settings.nev
         self._hint: list[PETSc.Vec] = []
         self._xr, self._xi = None, None
         self._abs: list[PETSc.Mat] = []  # |A| and |B| for the floor's rounding term
-        self._configured = False
         self.counts = {"solves": 0, "restarts": 0}
         self.seconds = {"assemble": 0.0, "eigen": 0.0}
+        self._window = 1.0  # the last solve's window (the largest |lambda - target| kept)
 
     # -- assembly at the loaded state ------------------------------------------------------
     def _matrix(self, A, form, diagonal: float) -> None:
@@ -280,6 +268,52 @@ class StabilitySolver:
         self.seconds["assemble"] += time.perf_counter() - started
 
     # -- the eigen-solve ---------------------------------------------------------------------
+    def _new_eps(self) -> SLEPc.EPS:
+        """The EPS of the module's doc (Krylov-Schur, shift-and-invert through the seam)."""
+        settings = self.settings
+        eps = SLEPc.EPS().create(self.problem.comm)
+        eps.setOptionsPrefix(settings.prefix)
+        eps.setProblemType(SLEPc.EPS.ProblemType.GNHEP)
+        eps.setType(SLEPc.EPS.Type.KRYLOVSCHUR)
+        eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
+        eps.setTarget(settings.target)
+        eps.setTolerances(settings.tolerance, settings.max_iterations)
+        st = eps.getST()
+        st.setType(SLEPc.ST.Type.SINVERT)
+        ksp = st.getKSP()
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        if self.direct:
+            pc.setType("lu")
+            pc.setFactorSolverType(self._factorization)
+        else:
+            st.setMatMode(SLEPc.ST.MatMode.SHELL)  # A - target B is never formed: the seam applies its inverse
+            pc.setType(PETSc.PC.Type.PYTHON)
+            pc.setPythonContext(_SeamInverse(self))
+        self._configured = False
+        return eps
+
+    def _renew_eps(self) -> None:
+        """A new EPS in place of one whose solve failed. SLEPc 3.22 leaves a failed solve's dense
+        projected problem half open (its destruction then fails, "Need to call
+        MatDenseRestoreSubMatrix() first"), and every later solve on that EPS fails too."""
+        try:
+            self.eps.destroy()
+        except PETSc.Error:
+            pass  # its memory is lost; the solver goes on with the new one
+        self.eps = self._new_eps()
+        for vec in self._hint:
+            vec.destroy()
+        self._hint = []
+
+    def _configure(self) -> None:
+        self.eps.setOperators(self.A.mat, self.B.mat)
+        if not self._configured:
+            self.eps.setDimensions(self.nev)
+            self.eps.setFromOptions()  # the options database overrides the defaults set above
+            self.nev = self.eps.getDimensions()[0]
+            self._configured = True
+
     def compute(self, keep_modes: bool = False) -> Stability:
         """Eigenvalues nearest the target at the problem's loaded state (and their modes if asked),
         with their resolution floor and the counts it allows (see the module's doc)."""
@@ -288,12 +322,8 @@ class StabilitySolver:
         if not self.direct:
             self._factor_inner()
         inertia = self._inertia_count() if self.direct and self._symmetric() else None
-        self.eps.setOperators(self.A.mat, self.B.mat)
-        if not self._configured:
-            self.eps.setDimensions(self.nev)
-            self.eps.setFromOptions()  # the options database overrides the defaults set above
-            self.nev = self.eps.getDimensions()[0]
-            self._configured = True
+        self._configure()
+        retried = False
         while True:
             self.eps.setDimensions(self.nev, PETSc.DECIDE)
             if self._hint:
@@ -302,7 +332,24 @@ class StabilitySolver:
                 with mumps_defaults(f"{self.settings.prefix}st_", self._mumps):
                     self.eps.solve()
             except PETSc.Error as error:
-                raise ConvergenceError(f"eigen-solve failed: shift-and-invert's solve failed (PETSc error {error.ierr})") from None
+                # once more on a new EPS from a fresh start; with the direct solver also with the
+                # shift moved off the target by RETRY_SHIFT of the last window (at a state within
+                # round-off of a branch point A - target B is singular to working precision; the
+                # seam's inverse is of A - target B itself, so there the shift stays). A second
+                # failure is reported, and the next state gets a new EPS too
+                self._renew_eps()
+                self._configure()
+                if retried:
+                    raise ConvergenceError(f"eigen-solve failed: shift-and-invert's solve failed twice "
+                                           f"(PETSc error {error.ierr})") from None
+                shift = RETRY_SHIFT * self._window if self.direct else 0.0
+                log.warning("eigen-solve failed (PETSc error %d); once more on a new EPS, shifted by %.2g",
+                            error.ierr, shift)
+                self.eps.setTarget(self.settings.target + shift)
+                retried = True
+                continue
+            if retried:
+                self.eps.setTarget(self.settings.target)
             self.counts["solves"] += 1
             converged = self.eps.getConverged()
             if converged < 1:
@@ -317,6 +364,7 @@ class StabilitySolver:
             if not np.all(np.isfinite(values)):
                 raise ConvergenceError("eigen-solve returned a non-finite eigenvalue")
             scale = float(np.max(np.abs(values - self.settings.target)))
+            self._window = scale
             unstable = values.real > self.settings.zero_tolerance * scale  # the floor only once the window is set
             if inertia is None and unstable.all() and self.nev < self.settings.max_nev:
                 self.nev = min(2 * self.nev, self.settings.max_nev)

@@ -99,3 +99,56 @@ def test_mumps_controls_reach_the_factors_and_leave_no_option_behind():
     finally:
         solver.destroy()
         options.delValue(f"{prefix}st_mat_mumps_icntl_10")
+
+
+class _FailingSolves:
+    """Every EPS the stability solver makes from now on fails its solve with a PETSc error on the
+    next `failures` calls (as SLEPc 3.22's dense projected problem fails at a state within
+    round-off of a branch point, leaving that EPS unusable)."""
+
+    def __init__(self, solver, monkeypatch, failures):
+        self.calls, self.failures = 0, failures
+        real = type(solver)._new_eps
+        counter = self
+
+        class Flaky:
+            def __init__(self, eps):
+                self._eps = eps
+
+            def __getattr__(self, name):
+                return getattr(self._eps, name)
+
+            def solve(self):
+                counter.calls += 1
+                if counter.calls <= counter.failures:
+                    raise PETSc.Error(76)
+                return self._eps.solve()
+
+        monkeypatch.setattr(type(solver), "_new_eps", lambda self: Flaky(real(self)))
+        solver.eps = Flaky(solver.eps)  # the one in use fails too
+
+
+@pytest.mark.parametrize("strategy", ["direct", "krylov"])
+def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same_spectrum(monkeypatch, strategy):
+    from bifurcation.errors import ConvergenceError
+
+    model, _ = _state("gas")
+    settings = replace(ps.STABILITY, linear_solver=LinearSolverSettings(strategy))
+    solver = StabilitySolver(model.problem, settings)
+    try:
+        clean = solver.compute()
+        failing = _FailingSolves(solver, monkeypatch, failures=1)
+        again = solver.compute()  # the first solve fails, the retry succeeds
+        assert failing.calls == 2
+        assert again.n_unstable == clean.n_unstable
+        assert np.allclose(again.eigenvalues, clean.eigenvalues, rtol=1e-8, atol=1e-10)
+        # failing twice is reported, and the next state's solve works on a new EPS
+        _FailingSolves(solver, monkeypatch, failures=2)
+        with pytest.raises(ConvergenceError, match="failed twice"):
+            solver.compute()
+        monkeypatch.undo()
+        after = solver.compute()
+        assert after.n_unstable == clean.n_unstable
+        assert np.allclose(after.eigenvalues, clean.eigenvalues, rtol=1e-8, atol=1e-10)
+    finally:
+        solver.destroy()
