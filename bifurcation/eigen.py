@@ -198,6 +198,15 @@ class Stability:
         self.modes = []
 
 
+def _error_code(error: BaseException):
+    """The PETSc error code of a failed solve: its own, or that of the PETSc error a SystemError
+    wraps (slepc4py 3.25 under Python 3.14 reports a failed EPSSolve so); "?" if none."""
+    for candidate in (error, error.__cause__, error.__context__):
+        if isinstance(candidate, PETSc.Error):
+            return candidate.ierr
+    return "?"
+
+
 class StabilitySolver:
     """The EPS, matrices and vectors of one branch's eigen-analysis, made once and reused."""
 
@@ -331,7 +340,8 @@ class StabilitySolver:
             try:
                 with mumps_defaults(f"{self.settings.prefix}st_", self._mumps):
                     self.eps.solve()
-            except PETSc.Error as error:
+            except (PETSc.Error, SystemError) as error:  # slepc4py 3.25 under Python 3.14: SystemError
+                code = _error_code(error)
                 # once more on a new EPS from a fresh start; with the direct solver also with the
                 # shift moved off the target by RETRY_SHIFT of the last window (at a state within
                 # round-off of a branch point A - target B is singular to working precision; the
@@ -341,10 +351,10 @@ class StabilitySolver:
                 self._configure()
                 if retried:
                     raise ConvergenceError(f"eigen-solve failed: shift-and-invert's solve failed twice "
-                                           f"(PETSc error {error.ierr})") from None
+                                           f"(PETSc error {code})") from None
                 shift = RETRY_SHIFT * self._window if self.direct else 0.0
-                log.warning("eigen-solve failed (PETSc error %d); once more on a new EPS, shifted by %.2g",
-                            error.ierr, shift)
+                log.warning("eigen-solve failed (PETSc error %s); once more on a new EPS, shifted by %.2g",
+                            code, shift)
                 self.eps.setTarget(self.settings.target + shift)
                 retried = True
                 continue

@@ -500,8 +500,8 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
     third step's contraction bounds. The step is not saved at the last allowed iteration (a
     corrector solving every step would fail there), nor where |dx_k| exceeds
     ESTIMATE_STEP_BOUND (1 + |x|): J stays factorised at x_k, that close to the accepted point,
-    and the continuation's tangent there is solved with it. Event location passes
-    estimate=False, so that the tangent at a located event is solved with J at the event.
+    and the continuation's tangent there is solved with it. Event and branch-point location
+    pass estimate=False, so that the tangent at a located event is solved with J at the event.
     Accepted at a stall (reason
     "stalled: ...") when the steps stop shrinking below sqrt(step_tolerance) (1 + |x|), at the
     round-off floor of the solve next to a branch point, and the scaled residual is below
