@@ -310,11 +310,12 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
         if hasattr(system, "accepted"):
             system.accepted()
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
+        newton_steps = result.iterations + result.estimated  # as if the confirming step were solved
         if leaving:
             branch.stop_reason = "parameter bound"
-        elif result.iterations + result.estimated <= settings.easy_iterations:
+        elif newton_steps <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
-        elif result.iterations + result.estimated >= settings.hard_iterations:
+        elif newton_steps >= settings.hard_iterations:
             h = max(h * settings.shrink, settings.min_step)
         if checkpoint is not None:
             checkpoint.save(x, t, h, values, scale, branch)

@@ -311,9 +311,7 @@ class StabilitySolver:
         except PETSc.Error:
             pass  # its memory is lost; the solver goes on with the new one
         self.eps = self._new_eps()
-        for vec in self._hint:
-            vec.destroy()
-        self._hint = []
+        self._set_hint(())  # the failed solve's start vectors go with it
 
     def _configure(self) -> None:
         self.eps.setOperators(self.A.mat, self.B.mat)
@@ -348,10 +346,10 @@ class StabilitySolver:
                 # seam's inverse is of A - target B itself, so there the shift stays). A second
                 # failure is reported, and the next state gets a new EPS too
                 self._renew_eps()
-                self._configure()
                 if retried:
                     raise ConvergenceError(f"eigen-solve failed: shift-and-invert's solve failed twice "
                                            f"(PETSc error {code})") from None
+                self._configure()
                 shift = RETRY_SHIFT * self._window if self.direct else 0.0
                 log.warning("eigen-solve failed (PETSc error %s); once more on a new EPS, shifted by %.2g",
                             code, shift)

@@ -134,10 +134,10 @@ class FusedForms:
         self.vector.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         layout = self._layout
         owned = self.vector.getArray(readonly=True).reshape(-1, self.components)
-        values = self.problem.comm.allreduce(owned[:, layout.vectors:].sum(axis=0), op=MPI.SUM)
-        scalar = lambda indices: values[[i - layout.vectors for i in indices]]
-        self.G = scalar(layout.G)
-        self.D = np.hstack([scalar(layout.G_s).reshape(m, m), scalar(layout.G_p).reshape(m, 1)])
+        values = np.zeros(layout.size)  # indexed as the components; only the scalars' are summed
+        values[layout.vectors:] = self.problem.comm.allreduce(owned[:, layout.vectors:].sum(axis=0), op=MPI.SUM)
+        self.G = values[layout.G]
+        self.D = np.hstack([values[layout.G_s].reshape(m, m), values[layout.G_p].reshape(m, 1)])
         self._state = self._loaded_state()
         self.passes += 1
 

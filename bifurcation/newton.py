@@ -453,7 +453,8 @@ class LinearSystem(AssembledSystem):
 CONVERGED = "converged"
 # The largest last solved step (relative to 1 + |x|) after which `correct` may accept without
 # solving the confirming step: J is then factorised within this of the accepted state, and the
-# tangent computed from it is as accurate (event tests and the fold's location use it).
+# tangent computed from it is as accurate (the test functions at the continuation's points use
+# it; event location solves every step).
 ESTIMATE_STEP_BOUND = 1e-8
 # The contraction below which `correct` may bound the error left by the next step: well inside
 # the quadratic regime, and apart from the stall test (steps shrinking by less than 4 times).
