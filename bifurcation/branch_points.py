@@ -34,7 +34,7 @@ import numpy as np
 from bifurcation import _compat
 from bifurcation.eigen import Mode, Stability, StabilitySolver, second_variation_forms
 from bifurcation.errors import ConvergenceError
-from bifurcation.newton import assemble_into, correct, global_scalar
+from bifurcation.newton import assemble_into, correct, global_scalar, solving_every_step
 
 __all__ = ["BranchPoint", "locate_branch_point", "PITCHFORK_TOLERANCE"]
 
@@ -134,7 +134,7 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
         """(s, crossing value, state) corrected at arclength s, from the secant guess through a and b."""
         weight = (s - a[0]) / (b[0] - a[0])
         guess = a[2].copy().scale(1.0 - weight).axpy(weight, b[2])
-        result = correct(system, guess, t, base + s, **{**newton, "estimate": False})
+        result = correct(system, guess, t, base + s, **solving_every_step(newton))
         guess.destroy()
         if not result.converged:
             # where the branch bends strongly between x and y the chord strays from it; the tangent
@@ -142,8 +142,8 @@ def locate_branch_point(system, solver: StabilitySolver, x, t, y, before: Stabil
             # point Newton converges only linearly, its first steps may grow: let it run longer
             result.state.destroy()
             guess = x.copy().axpy(s, t)
-            result = correct(system, guess, t, base + s, **{**newton, "max_iterations": 40, "divergence_factor": 20.0,
-                                                            "estimate": False})
+            result = correct(system, guess, t, base + s,
+                             **solving_every_step(newton, max_iterations=40, divergence_factor=20.0))
             guess.destroy()
         if not result.converged:
             raise ConvergenceError(f"branch point location at {system.parameter} = {result.state.p:.12g}: {result.reason}")

@@ -247,6 +247,7 @@ class StabilitySolver:
         self.K = BorderedMatrix(self.J, self.m)
         self._inertia_ksp = None
         self.nev = settings.nev
+        self._options_read = False  # whether nev has been read from the options database
         self._hint: list[PETSc.Vec] = []
         self._xr, self._xi = None, None
         self._abs: list[PETSc.Mat] = []  # |A| and |B| for the floor's rounding term
@@ -318,7 +319,9 @@ class StabilitySolver:
         if not self._configured:
             self.eps.setDimensions(self.nev)
             self.eps.setFromOptions()  # the options database overrides the defaults set above
-            self.nev = self.eps.getDimensions()[0]
+            if not self._options_read:  # once: a renewed EPS keeps a window widened since
+                self.nev = self.eps.getDimensions()[0]
+                self._options_read = True
             self._configured = True
 
     def compute(self, keep_modes: bool = False) -> Stability:

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from bifurcation.errors import ConvergenceError
-from bifurcation.newton import LinearSystem, State, correct
+from bifurcation.newton import LinearSystem, State, correct, solving_every_step
 
 __all__ = ["TestFunction", "Crossing", "Fold", "Extremum", "SensitivityZero", "Event", "functional_value",
            "functional_derivative", "tangent", "locate"]
@@ -131,7 +131,7 @@ def locate(system: LinearSystem, start: State, start_tangent: State, step: float
 
     def at(s):
         guess = start.copy().axpy(s, start_tangent)
-        result = correct(system, guess, start_tangent, base + s, **{**newton, "estimate": False})
+        result = correct(system, guess, start_tangent, base + s, **solving_every_step(newton))
         guess.destroy()
         if not result.converged:
             raise ConvergenceError(f"event location ({test.kind}) at arclength {s:.6g}: {result.reason}")
@@ -173,7 +173,7 @@ def _crossing(system, start: State, start_tangent: State, step: float, test: Tes
     guess = start.copy().axpy(step * f_start / (f_start - f_end), start_tangent)
     row = system.zero_state()
     row.p = 1.0
-    result = correct(system, guess, row, test.crossing, **{**newton, "estimate": False})
+    result = correct(system, guess, row, test.crossing, **solving_every_step(newton))
     guess.destroy()
     row.destroy()
     if not result.converged:

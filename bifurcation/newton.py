@@ -450,6 +450,13 @@ class LinearSystem(AssembledSystem):
         self.assembly.destroy()
 
 
+def solving_every_step(newton: dict | None = None, **overrides) -> dict:
+    """`correct`'s keyword arguments `newton` (with `overrides`) for locating an event or a branch
+    point: every step solved (estimate=False), so that the tangent and the test functions at the
+    located point come from J factorised there, not up to ESTIMATE_STEP_BOUND away."""
+    return {**(newton or {}), **overrides, "estimate": False}
+
+
 CONVERGED = "converged"
 # The largest last solved step (relative to 1 + |x|) after which `correct` may accept without
 # solving the confirming step: J is then factorised within this of the accepted state, and the
@@ -502,7 +509,8 @@ def correct(system: BorderedSystem, guess: State, row: State, target: float, max
     corrector solving every step would fail there), nor where |dx_k| exceeds
     ESTIMATE_STEP_BOUND (1 + |x|): J stays factorised at x_k, that close to the accepted point,
     and the continuation's tangent there is solved with it. Event and branch-point location
-    pass estimate=False, so that the tangent at a located event is solved with J at the event.
+    pass estimate=False (`solving_every_step`), so that the tangent at a located event is solved
+    with J at the event.
     Accepted at a stall (reason
     "stalled: ...") when the steps stop shrinking below sqrt(step_tolerance) (1 + |x|), at the
     round-off floor of the solve next to a branch point, and the scaled residual is below

@@ -104,9 +104,10 @@ def test_mumps_controls_reach_the_factors_and_leave_no_option_behind():
 class _FailingSolves:
     """Every EPS the stability solver makes from now on fails its solve with a PETSc error on the
     next `failures` calls (as SLEPc 3.22's dense projected problem fails at a state within
-    round-off of a branch point, leaving that EPS unusable)."""
+    round-off of a branch point, leaving that EPS unusable), or with the SystemError that
+    slepc4py 3.25 under Python 3.14 raises around such a failure."""
 
-    def __init__(self, solver, monkeypatch, failures):
+    def __init__(self, solver, monkeypatch, failures, wrapped=False):
         self.calls, self.failures = 0, failures
         real = type(solver)._new_eps
         counter = self
@@ -121,15 +122,22 @@ class _FailingSolves:
             def solve(self):
                 counter.calls += 1
                 if counter.calls <= counter.failures:
-                    raise PETSc.Error(76)
+                    if not wrapped:
+                        raise PETSc.Error(76)
+                    try:
+                        raise PETSc.Error(76)
+                    except PETSc.Error:
+                        raise SystemError("<method 'solve' of 'slepc4py.SLEPc.EPS' objects> returned a result "
+                                          "with an exception set")
                 return self._eps.solve()
 
         monkeypatch.setattr(type(solver), "_new_eps", lambda self: Flaky(real(self)))
         solver.eps = Flaky(solver.eps)  # the one in use fails too
 
 
-@pytest.mark.parametrize("strategy", ["direct", "krylov"])
-def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same_spectrum(monkeypatch, strategy):
+@pytest.mark.parametrize("strategy, wrapped", [("direct", False), ("krylov", False), ("direct", True)])
+def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same_spectrum(monkeypatch, strategy,
+                                                                                          wrapped):
     from bifurcation.errors import ConvergenceError
 
     model, _ = _state("gas")
@@ -137,14 +145,14 @@ def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same
     solver = StabilitySolver(model.problem, settings)
     try:
         clean = solver.compute()
-        failing = _FailingSolves(solver, monkeypatch, failures=1)
+        failing = _FailingSolves(solver, monkeypatch, failures=1, wrapped=wrapped)
         again = solver.compute()  # the first solve fails, the retry succeeds
         assert failing.calls == 2
         assert again.n_unstable == clean.n_unstable
         assert np.allclose(again.eigenvalues, clean.eigenvalues, rtol=1e-8, atol=1e-10)
         # failing twice is reported, and the next state's solve works on a new EPS
-        _FailingSolves(solver, monkeypatch, failures=2)
-        with pytest.raises(ConvergenceError, match="failed twice"):
+        _FailingSolves(solver, monkeypatch, failures=2, wrapped=wrapped)
+        with pytest.raises(ConvergenceError, match="failed twice \\(PETSc error 76\\)"):
             solver.compute()
         monkeypatch.undo()
         after = solver.compute()
@@ -152,3 +160,28 @@ def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same
         assert np.allclose(after.eigenvalues, clean.eigenvalues, rtol=1e-8, atol=1e-10)
     finally:
         solver.destroy()
+
+
+def test_a_renewed_eps_keeps_the_window_widened_past_the_options_nev(monkeypatch):
+    """With -<prefix>eps_nev 1 at the two-front state, whose eigenvalue nearest zero is its one small
+    unstable one, the window widens (no inertia under krylov) until a stable eigenvalue is in it; a
+    solve that fails then goes on, on its new EPS, with the widened window: one solve, not the
+    widening again from the options' nev, which the new EPS reads too."""
+    model, _ = _state("two-front")
+    settings = replace(ps.STABILITY, linear_solver=LinearSolverSettings("krylov"))
+    options = PETSc.Options()
+    options[f"{settings.prefix}eps_nev"] = 1
+    solver = StabilitySolver(model.problem, settings)
+    try:
+        clean = solver.compute()
+        widened, solves = solver.nev, solver.counts["solves"]
+        assert clean.n_unstable == 1 and widened > 1 and solves > 1
+        failing = _FailingSolves(solver, monkeypatch, failures=1)
+        again = solver.compute()
+        assert failing.calls == 2 and solver.counts["solves"] == solves + 1
+        assert solver.nev == widened
+        assert again.n_unstable == clean.n_unstable
+        assert np.allclose(again.eigenvalues, clean.eigenvalues, rtol=1e-8, atol=1e-10)
+    finally:
+        solver.destroy()
+        options.delValue(f"{settings.prefix}eps_nev")
