@@ -195,10 +195,25 @@ def fit_window(rows: list[dict], radius: float, xi: float, smallest: float = 0.0
 
 
 def curvature_fit(R_c, p, P_star: float, order: int = 2) -> dict:
-    """Least squares P = P_inf + c_1/R_c (+ c_2/R_c^2): P_inf, the coefficients, and P_inf - P*."""
+    """Least squares P = P_inf + c_1/R_c (+ c_2/R_c^2): P_inf, the coefficients, and P_inf - P*.
+
+    `P_inf_sampling_spread` is the larger change of P_inf when only every other point is fitted
+    (the points in order of R_c, either half; None where a half has fewer than order + 2 points).
+    Where the law is exact it is round-off. Where the pressures scatter about the law (a ripple
+    as the front crosses the cells, noise), P_inf depends on where along R_c the branch happens
+    to be sampled, and the spread is of the order of that error, which the residual does not
+    give. A smooth term beyond the law moves both halves alike and is not in the spread: the
+    windows' different lower ends (`fit_window`) show that one."""
     x = 1.0 / np.asarray(R_c, dtype=float)
-    coefficients = np.polynomial.polynomial.polyfit(x, np.asarray(p, dtype=float), order)
-    residual = np.asarray(p) - np.polynomial.polynomial.polyval(x, coefficients)
+    p = np.asarray(p, dtype=float)
+    coefficients = np.polynomial.polynomial.polyfit(x, p, order)
+    residual = p - np.polynomial.polynomial.polyval(x, coefficients)
+    along = np.argsort(x, kind="stable")
+    halves = [along[0::2], along[1::2]]
+    spread = None
+    if min(len(half) for half in halves) >= order + 2:
+        spread = max(abs(float(np.polynomial.polynomial.polyfit(x[half], p[half], order)[0] - coefficients[0]))
+                     for half in halves)
     return {"P_inf": float(coefficients[0]), "coefficients": [float(c) for c in coefficients[1:]],
             "P_inf_minus_P_star": float(coefficients[0] - P_star), "rms_residual": float(np.sqrt(np.mean(residual**2))),
-            "points": int(len(x))}
+            "points": int(len(x)), "P_inf_sampling_spread": spread}

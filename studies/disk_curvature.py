@@ -10,7 +10,9 @@ close-packed) and
 the gas around it has room to reach its plateau (a gap a - R_c of at least 5 gas decay lengths
 xi = 1/sqrt(Phi_zeta/F) at f_gas*, so that the wall does not squeeze it). There P is fitted by
 P_inf + c_1/R_c + c_2/R_c^2 (`curvature_fit`) and P_inf compared with P* of the area rule, for
-windows starting at R_c = 0 (every formed cluster), 20 and 30.
+windows starting at R_c = 0 (every formed cluster), 20 and 30. Each fit also gives the change of
+P_inf when only every other point is fitted (`P_inf_sampling_spread`): how much P_inf depends on
+where the branch was sampled, for the scatter of the pressures about the law.
 Cells of size 0.5 (2 per diameter), P1 and P2. JSON: per disk and degree the branch, the fit, its
 time; plot: P against 1/R_c with the fits and P*, and P - P* against R_c on logarithmic axes.
 """
@@ -63,8 +65,9 @@ def compute(points: int) -> dict:
             R = [row["R_c"] for row in window]
             fit = curvature_fit(R, [row["p"] for row in window], P_star)
             fits.append({**fit, "R_range": [min(R), max(R)]})
-            log.info("D = %g, P%d, R_c in [%.1f, %.1f] (%d points): P_inf - P* = %.3e, c_1 = %.4f", diameter, degree,
-                     min(R), max(R), len(R), fit["P_inf_minus_P_star"], fit["coefficients"][0])
+            log.info("D = %g, P%d, R_c in [%.1f, %.1f] (%d points): P_inf - P* = %.3e (every other point: +- %.1e), "
+                     "c_1 = %.4f", diameter, degree, min(R), max(R), len(R), fit["P_inf_minus_P_star"],
+                     fit["P_inf_sampling_spread"] or float("nan"), fit["coefficients"][0])
         log.info("D = %g, P%d, %d unknowns: %d points, %d Newton iterations, %d factorisations, %.1f s (%.2f s per "
                  "point)", diameter, degree, cluster.unknowns, len(cluster.rows), cluster.newton_iterations,
                  cluster.counts.get("factorisations", 0), cluster.seconds, cluster.seconds / len(cluster.rows))

@@ -24,6 +24,20 @@ def test_curvature_fit_recovers_a_known_law():
     R = np.linspace(10.0, 30.0, 12)
     fit = curvature_fit(R, 2.4 + 1.7 / R - 3.0 / R**2, 2.4)
     assert abs(fit["P_inf_minus_P_star"]) < 1e-12 and fit["coefficients"] == pytest.approx([1.7, -3.0], rel=1e-9)
+    assert fit["P_inf_sampling_spread"] < 1e-12
+    assert curvature_fit(R[:7], 2.4 + 1.7 / R[:7], 2.4)["P_inf_sampling_spread"] is None  # a half of 3 points
+
+
+def test_curvature_fits_sampling_spread_is_the_order_of_the_error_a_ripple_makes_and_misses_a_smooth_term():
+    R = np.linspace(14.0, 24.5, 31)  # the D = 80 window's radii and count
+    law = 2.4 + 1.7 / R - 3.0 / R**2
+    for period in (0.37, 0.5, 1.0, 2.3):  # a ripple of 1e-5 in P with the front's position
+        for phase in (0.0, 1.0, 2.0):
+            fit = curvature_fit(R, law + 1e-5 * np.sin(2 * np.pi * R / period + phase), 2.4)
+            error = abs(fit["P_inf_minus_P_star"])
+            assert 1e-6 < error < 1e-4 and 0.3 * error < fit["P_inf_sampling_spread"] < 30 * error
+    smooth = curvature_fit(R, law + 5.0 / R**3, 2.4)  # a term beyond the law: both halves move alike
+    assert smooth["P_inf_minus_P_star"] > 5e-4 and smooth["P_inf_sampling_spread"] < 0.05 * smooth["P_inf_minus_P_star"]
 
 
 @pytest.fixture(scope="module")
