@@ -108,7 +108,6 @@ bench: deps $(INSTALLED)
 	$(PYTHON) -m studies.bench_bordered
 	$(PYTHON) -m studies.bench_switching
 	$(PYTHON) -m studies.bench_scaling
-	$(PYTHON) -m studies.bench_parts
 	$(MPIRUN) -n 2 $(PYTHON) -m studies.bench_parts
 	$(PYTHON) -m studies.bench_newton_baseline
 	$(PYTHON) -m studies.bench_diagram

@@ -135,7 +135,8 @@ class _FailingSolves:
         solver.eps = Flaky(solver.eps)  # the one in use fails too
 
 
-@pytest.mark.parametrize("strategy, wrapped", [("direct", False), ("krylov", False), ("direct", True)])
+@pytest.mark.parametrize("strategy, wrapped", [pytest.param("direct", False, marks=pytest.mark.mpi), ("krylov", False),
+                                               ("direct", True)])
 def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same_spectrum(monkeypatch, strategy,
                                                                                           wrapped):
     from bifurcation.errors import ConvergenceError
@@ -162,6 +163,7 @@ def test_a_failed_eigen_solve_is_tried_once_more_on_a_new_eps_and_gives_the_same
         solver.destroy()
 
 
+@pytest.mark.mpi
 def test_a_renewed_eps_keeps_the_window_widened_past_the_options_nev(monkeypatch):
     """With -<prefix>eps_nev 1 at the two-front state, whose eigenvalue nearest zero is its one small
     unstable one, the window widens (no inertia under krylov) until a stable eigenvalue is in it; a
