@@ -98,8 +98,9 @@ class _Parts:
             if self.ksp.getConvergedReason() < 0:
                 raise RuntimeError(f"GMRES + BoomerAMG failed (reason {self.ksp.getConvergedReason()})")
 
-        into(self.J, problem.jacobian, problem.bcs)()
-        self.calls = {"F": residual, "J": into(self.J, problem.jacobian, problem.bcs),
+        jacobian = into(self.J, problem.jacobian, problem.bcs)
+        jacobian()  # J's values for BoomerAMG, whichever part runs first
+        self.calls = {"F": residual, "J": jacobian,
                       "poisson_form": into(self.P, poisson), "amg_setup": setup, "gmres": gmres,
                       "newton_krylov": _newton_iteration(self.system)}
 
@@ -139,7 +140,7 @@ def _pairs(comm, alone, together, repeats: int) -> tuple[list[float], list[float
 
 
 def _triad_bandwidth(comm, together: bool, repeats: int = 8) -> float:
-    """GB/s of a = b + c in one process (rank 0 while the others wait), or summed over all
+    """GB/s of a = b + c in one process (rank 0 while the others sleep), or summed over all
     ranks running it at once; best of `repeats`."""
     runs = together or comm.rank == 0
     best = np.inf
@@ -151,7 +152,7 @@ def _triad_bandwidth(comm, together: bool, repeats: int = 8) -> float:
             started = time.perf_counter()
             np.add(b, c, out=a)
             best = min(best, time.perf_counter() - started)
-        comm.Barrier()
+        _idle_barrier(comm)
     rate = 3 * 8 * TRIAD_DOUBLES / best / 1e9 if runs else 0.0
     return float(comm.allreduce(rate, op=MPI.SUM))
 

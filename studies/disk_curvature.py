@@ -67,7 +67,8 @@ def compute(points: int) -> dict:
             fits.append({**fit, "R_range": [min(R), max(R)]})
             log.info("D = %g, P%d, R_c in [%.1f, %.1f] (%d points): P_inf - P* = %.3e (every other point: +- %.1e), "
                      "c_1 = %.4f", diameter, degree, min(R), max(R), len(R), fit["P_inf_minus_P_star"],
-                     fit["P_inf_sampling_spread"] or float("nan"), fit["coefficients"][0])
+                     float("nan") if fit["P_inf_sampling_spread"] is None else fit["P_inf_sampling_spread"],
+                     fit["coefficients"][0])
         log.info("D = %g, P%d, %d unknowns: %d points, %d Newton iterations, %d factorisations, %.1f s (%.2f s per "
                  "point)", diameter, degree, cluster.unknowns, len(cluster.rows), cluster.newton_iterations,
                  cluster.counts.get("factorisations", 0), cluster.seconds, cluster.seconds / len(cluster.rows))

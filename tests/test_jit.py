@@ -29,8 +29,8 @@ def _run(cache: Path, *args, config: Path | None = None):
 def _short_timeout(folder: Path) -> Path:
     """A user configuration in which dolfinx's JIT waits 1 s for an unfinished cache entry, in place
     of FFCx's 10 s, under the file name of each dolfinx generation."""
+    (folder / "dolfinx").mkdir(parents=True, exist_ok=True)
     for name in ("dolfinx_jit_parameters.json", "dolfinx_jit_options.json"):  # 0.5; 0.9 and later
-        (folder / "dolfinx").mkdir(parents=True, exist_ok=True)
         (folder / "dolfinx" / name).write_text(json.dumps({"timeout": 1}))
     return folder
 
