@@ -201,7 +201,8 @@ def continuation(problem: BifurcationProblem, parameter: str, bounds: tuple[floa
     start, start_tangent   start from this state (instead of the problem's), corrected on the
                    hyperplane through it orthogonal to start_tangent, and continue along that
                    tangent: how a branch is entered away from a fixed parameter value (switching)
-    on_point       called as on_point(system, point, state) at every accepted point (field output)
+    on_point       called as on_point(system, point, state) at every accepted point (field output);
+                   where it returns False the branch stops there, with stop_reason "on_point"
     checkpoint     a `checkpoint.Checkpoint`: every accepted point is saved there; if it holds one
                    already, the run resumes from it (and the stream is rewritten from it first)
     """
@@ -311,7 +312,9 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
             system.accepted()
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
         newton_steps = result.iterations + result.estimated  # as if the confirming step were solved
-        if leaving:
+        if branch.stop_reason:
+            pass
+        elif leaving:
             branch.stop_reason = "parameter bound"
         elif newton_steps <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
@@ -433,8 +436,8 @@ def _accept(system, branch, writer, x, t, result: NewtonResult, step, seconds, s
         log.info("point %d accepted at a stall: %s (scaled residual %.2g)", point.index, result.reason, result.residual)
     branch.points.append(point)
     writer.write({"type": "point", "continued": system.parameter, **asdict(point)})
-    if on_point is not None:
-        on_point(system, point, x)
+    if on_point is not None and on_point(system, point, x) is False:
+        branch.stop_reason = "on_point"
     log.debug("point %d: %s = %.12g (%d Newton iterations, step %.3g)", point.index, system.parameter, x.p, iterations, step)
 
 

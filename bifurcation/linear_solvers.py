@@ -111,7 +111,9 @@ class LinearSolverSettings:
                      "bordering" (KSP on J, block elimination with refinement) or
                      "krylov" (KSP on the whole bordered matrix, block-elimination preconditioner)
     rtol             bordering, krylov: the relative residual of the whole bordered system
-                     (||[f; g] - M [x; y]|| / ||[f; g]||) a solve must reach, default 1e-12
+                     (||[f; g] - M [x; y]|| / ||[f; g]||) a solve must reach, default 1e-12, or
+                     else its round-off in every entry, 100 eps (||J|| ||x|| + ||B|| ||y||) in
+                     the max-norm (J's norm, or the border rows' 1-norms where larger)
     inner_rtol       bordering, krylov: the KSP's relative tolerance in each solve (default
                      1e-10; the refinement makes up the rest); -<prefix>ksp_rtol overrides it
     max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
@@ -642,16 +644,24 @@ class _Refined:
         started = time.perf_counter()
         g = np.asarray(g, dtype=float)
         size = np.sqrt(f.norm() ** 2 + g @ g)
+        # |B_j| of the columns that multiply y, and the largest |C_i|_1 of the rows that multiply x
+        columns, rows = (self._row_norms, self._col_norms) if transpose else (self._col_norms, self._row_norms)
         x, y = self._correction(f, g, transpose)
         steps, history = 0, []
         while True:
             r, r_g = self._residual(x, y, f, g, transpose)
             relative = np.sqrt(r.norm() ** 2 + r_g @ r_g) / size if size > 0 else 0.0
             history.append(relative)
-            # the residual's own round-off, ~eps |J| |x| / |rhs|, bounds what any solver can show
-            floor = 100 * np.finfo(float).eps * self._J_norm * x.norm(PETSc.NormType.INFINITY) \
-                / f.norm(PETSc.NormType.INFINITY) if f.norm(PETSc.NormType.INFINITY) > 0 else 0.0
-            if relative <= max(self.settings.rtol, floor):
+            # The residual's own round-off bounds what any solver can show: entry by entry about
+            # eps (|J| |x| + |B| |y|), whatever the right-hand side (a tangent's f is zero). Compared
+            # entry by entry, in the max-norm: in the 2-norm the round-off of 1e6 entries adds up
+            # to some 1e3 times one entry's, beyond rtol at the unknowns the iterative solvers are for.
+            x_size, y_size = x.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(y), initial=0.0))
+            scale = max(self._J_norms[transpose], float(np.max(rows[1], initial=0.0))) * x_size \
+                + (float(np.sum(columns[0])) + self._D_norm) * y_size
+            at_floor = max(r.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(r_g), initial=0.0))) \
+                <= 100 * np.finfo(float).eps * scale
+            if relative <= self.settings.rtol or at_floor:
                 r.destroy()
                 break
             if not np.isfinite(relative) or steps >= self.settings.max_refinements or (
@@ -689,10 +699,16 @@ class _Refined:
     def _keep_borders(self, cols, rows, D) -> None:
         for vec in (*self.cols, *self.rows):
             vec.destroy()
-        self._J_norm = self.J.norm(PETSc.NormType.INFINITY)
+        self._J_norms = {False: self.J.norm(PETSc.NormType.INFINITY), True: self.J.norm(PETSc.NormType.NORM_1)}
         self.cols = [col.copy() for col in cols]
         self.rows = [row.copy() for row in rows]
+        # each border vector's max-norm (as a column) and 1-norm (as a row), for the round-off floor
+        self._col_norms = np.array([[vec.norm(PETSc.NormType.INFINITY) for vec in self.cols],
+                                    [vec.norm(PETSc.NormType.NORM_1) for vec in self.cols]]).reshape(2, -1)
+        self._row_norms = np.array([[vec.norm(PETSc.NormType.INFINITY) for vec in self.rows],
+                                    [vec.norm(PETSc.NormType.NORM_1) for vec in self.rows]]).reshape(2, -1)
         self.D = np.array(D, dtype=float).reshape(self.k, self.k)
+        self._D_norm = float(np.abs(self.D).sum())  # bounds D's and D^T's max-norms alike
 
     def _configure_ksp(self, ksp: PETSc.KSP, settings: LinearSolverSettings) -> None:
         ksp.setTolerances(rtol=settings.inner_rtol, atol=0.0, max_it=settings.max_iterations)
@@ -754,7 +770,7 @@ class BorderingSolver(_Refined):
         if self._P_T is not None:
             self._P_T.destroy()
             self._P_T = None
-        scale = self._J_norm
+        scale = self._J_norms[False]
         self.W = np.array([scale / (c.norm() * r.norm()) if c.norm() > 0 and r.norm() > 0 else 0.0
                            for c, r in zip(self.cols, self.rows)])
         if self._P is None:

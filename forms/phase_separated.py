@@ -106,11 +106,13 @@ def rows(branch) -> list[dict]:
 
 
 def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stability: StabilitySolver,
-                       settings: ContinuationSettings = ContinuationSettings(step=0.01, max_step=0.01)):
+                       settings: ContinuationSettings = ContinuationSettings(step=0.01, max_step=0.01),
+                       on_point=None):
     """The homogeneous branch continued in f over `bounds` from the loaded state (which should be
     homogeneous at bounds[0]) up to its first branch point; returns (branch, point), the point's
-    state and tangent kept for switching."""
-    branch = continuation(model.problem, "f", bounds, settings, stability=stability, keep_event_states=True)
+    state and tangent kept for switching. on_point as for `bifurcation.continuation.continuation`."""
+    branch = continuation(model.problem, "f", bounds, settings, stability=stability, keep_event_states=True,
+                          on_point=on_point)
     if not branch.branch_points:
         raise ConvergenceError(f"no branch point on the homogeneous branch for f in {bounds}")
     return branch, branch.branch_points[0]
@@ -119,13 +121,15 @@ def first_branch_point(model: SpatialModel, bounds: tuple[float, float], stabili
 def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97),
            settings: ContinuationSettings = CONTINUATION, switch_settings: SwitchSettings = SWITCH,
            stability: StabilitySolver | bool = True, keep_states: bool = False, stream=None,
-           directions=None, checkpoints=None, stability_settings: StabilitySettings = STABILITY
-           ) -> list[PhaseSeparatedBranch]:
+           directions=None, checkpoints=None, stability_settings: StabilitySettings = STABILITY,
+           on_point=None) -> list[PhaseSeparatedBranch]:
     """Switch at `point` and continue every new branch in f within `bounds`, with its folds, and with
     stability: a given solver, True for a `ConfirmedStability` made here (with `stability_settings`),
     False for none.
     `directions`: which kernel directions (`bifurcation.switching.kernel_directions`; default all).
     `checkpoints(direction, sign)`: each branch's checkpoint, as for `bifurcation.switching.switch`.
+    `on_point(system, point, state)`: called at every accepted point of every branch, as for
+    `bifurcation.continuation.continuation` (returning False stops that branch there).
 
     A branch that cannot be entered, or whose continuation stops, keeps its error (and the points
     before it) and the others are still followed. Raises ConvergenceError if a switched branch is
@@ -141,11 +145,15 @@ def follow(model: SpatialModel, point, bounds: tuple[float, float] = (0.5, 0.97)
             own = stability is True
             solver = ConfirmedStability(model.problem, stability_settings) if own else (stability or None)
             kept: list[State] = []
-            on_point = (lambda system, p, x: kept.append(x.copy())) if keep_states else None
+
+            def accepted(system, p, x, kept=kept):
+                if keep_states:
+                    kept.append(x.copy())
+                return None if on_point is None else on_point(system, p, x)
             one = replace(switch_settings, signs=(sign,))
             try:
                 (branch,) = switch(model.problem, point, bounds, settings, one, stability=solver, events=[Fold()],
-                                   stream=stream, on_point=on_point, directions=(index,), record_failures=True,
+                                   stream=stream, on_point=accepted, directions=(index,), record_failures=True,
                                    checkpoints=checkpoints)
             finally:
                 if own:

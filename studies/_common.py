@@ -29,8 +29,10 @@ def _parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
                         help="coarser sampling (the default when CI is set)")
     args = parser.parse_args(argv)
     # force: an imported library (dolfinx) may have given the root logger a handler already, which would
-    # make basicConfig a no-op and the progress silent
-    logging.basicConfig(stream=sys.stderr, level=logging.INFO, format=f"{name}: %(message)s", force=True)
+    # make basicConfig a no-op and the progress silent. Under MPI rank 0 alone speaks, as in the commands:
+    # every rank logs the same progress
+    logging.basicConfig(stream=sys.stderr, level=logging.INFO if io.is_root() else logging.CRITICAL + 1,
+                        format=f"{name}: %(message)s", force=True)
     return args
 
 

@@ -77,6 +77,27 @@ def test_points_are_streamed_as_they_are_found(tmp_path):
     assert records[-1]["type"] == "end" and records[-1]["stop_reason"] == branch.stop_reason
 
 
+def test_on_point_returning_false_stops_the_branch_past_its_fold(tmp_path):
+    # Bratu's fold at lambda_c = 3.5138 (1D, exact): stopped at the first point whose tangent in
+    # lambda has turned, the branch ends there, one point past the fold, and says why
+    stream = tmp_path / "branch.jsonl"
+    first_direction = []
+
+    def past_the_fold(system, point, state):
+        first_direction.append(np.sign(point.tangent_parameter))
+        return False if first_direction[-1] != first_direction[0] else None
+
+    settings = ContinuationSettings(step=0.2, max_steps=30)
+    whole = continuation(bratu_problem(40, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()])
+    stopped = continuation(bratu_problem(40, lam=1.0), "lambda", (0.5, 4.0), settings, events=[Fold()],
+                           stream=stream, on_point=past_the_fold)
+    turned = [i for i, p in enumerate(whole.points) if np.sign(p.tangent_parameter) != first_direction[0]]
+    assert stopped.stop_reason == "on_point" and len(stopped.points) == turned[0] + 1 < len(whole.points)
+    assert [e.kind for e in stopped.events] == ["fold"]
+    assert stopped.events[0].value == pytest.approx(whole.events[0].value, abs=1e-12)
+    assert json.loads(stream.read_text().splitlines()[-1])["stop_reason"] == "on_point"
+
+
 def test_failure_below_the_minimum_step_keeps_the_streamed_points(tmp_path):
     # A step that may not shrink (min_step close to it) and a 4-iteration Newton cannot turn the
     # fold: the run must stop with ConvergenceError naming where, after the points before it are on disk.

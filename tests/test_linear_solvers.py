@@ -85,6 +85,35 @@ def test_transposed_and_plain_solves_alternate_and_survive_a_new_factorisation(s
 
 
 @pytest.mark.mpi
+@pytest.mark.parametrize("strategy", ["bordering", "krylov"])
+def test_a_tangents_right_hand_side_is_refined_to_the_round_off_floor_and_no_further(strategy):
+    """f = 0 and g = e_k, a tangent's right-hand side. Asked for a relative residual below round-off,
+    the refinement stops at the residual's floor as it does for any f, rather than failing (at 1e6
+    unknowns every such failure cost a factorisation). With f = 1e-20 beside that g and a loose inner
+    solve, the floor measured against f alone would pass the first, unrefined solve."""
+    def solved(f_scale, **settings):
+        system = LinearSystem(neumann_bratu_problem(200), "lambda", prefix=f"bif_test_floor_{strategy}_",
+                              solver_settings=LinearSolverSettings(strategy, **settings))
+        system.residual()
+        system.jacobian()
+        s = Bordered(system)
+        system.solve(s.row, s.f, s.g[:-1], s.g[-1])  # factorises with the borders
+        f = s.f.copy()
+        f.scale(f_scale)
+        g = np.zeros(s.k)
+        g[-1] = 1.0
+        M, _ = s.dense()
+        expected = np.linalg.solve(M, np.append(s.gather(f, np.zeros(0))[: M.shape[0] - s.k], g))
+        x, y = system.solver.solve(f, g)
+        error, fallbacks = _error(s, x, y, expected), system.counts.get("fallbacks", 0)
+        system.destroy()
+        return error, fallbacks
+
+    assert solved(0.0, rtol=1e-20) == (pytest.approx(0.0, abs=1e-12), 0)  # no fallback to a factorisation
+    assert solved(1e-20, inner_rtol=1e-4) == (pytest.approx(0.0, abs=1e-10), 0)
+
+
+@pytest.mark.mpi
 @pytest.mark.parametrize("strategy", ["reused", "bordering", "krylov"])
 def test_regular_field_block_and_a_new_state(strategy):
     # lambda = 1 (J regular, indefinite), then J at another state with another row and
