@@ -312,10 +312,8 @@ def run(system, branch, bounds, settings, tests, writer, keep_event_states, stab
             system.accepted()
         x, t, values, spectrum = y, new_t, new_values, new_spectrum
         newton_steps = result.iterations + result.estimated  # as if the confirming step were solved
-        if branch.stop_reason:
-            pass
-        elif leaving:
-            branch.stop_reason = "parameter bound"
+        if leaving:
+            branch.stop_reason = branch.stop_reason or "parameter bound"
         elif newton_steps <= settings.easy_iterations:
             h = min(h * settings.grow, settings.max_step)
         elif newton_steps >= settings.hard_iterations:

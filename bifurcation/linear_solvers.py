@@ -644,8 +644,11 @@ class _Refined:
         started = time.perf_counter()
         g = np.asarray(g, dtype=float)
         size = np.sqrt(f.norm() ** 2 + g @ g)
-        # |B_j| of the columns that multiply y, and the largest |C_i|_1 of the rows that multiply x
-        columns, rows = (self._row_norms, self._col_norms) if transpose else (self._col_norms, self._row_norms)
+        # the round-off floor's factors (below): of x, J's norm or the largest 1-norm of the border rows
+        # that multiply it; of y, the max-norms of the border columns that multiply it, and D's
+        with_x, with_y = (self.cols, self.rows) if transpose else (self.rows, self.cols)
+        x_factor = max([self._J_norms[transpose], *(vec.norm(PETSc.NormType.NORM_1) for vec in with_x)])
+        y_factor = sum(vec.norm(PETSc.NormType.INFINITY) for vec in with_y) + float(np.abs(self.D).sum())
         x, y = self._correction(f, g, transpose)
         steps, history = 0, []
         while True:
@@ -657,10 +660,8 @@ class _Refined:
             # entry by entry, in the max-norm: in the 2-norm the round-off of 1e6 entries adds up
             # to some 1e3 times one entry's, beyond rtol at the unknowns the iterative solvers are for.
             x_size, y_size = x.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(y), initial=0.0))
-            scale = max(self._J_norms[transpose], float(np.max(rows[1], initial=0.0))) * x_size \
-                + (float(np.sum(columns[0])) + self._D_norm) * y_size
             at_floor = max(r.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(r_g), initial=0.0))) \
-                <= 100 * np.finfo(float).eps * scale
+                <= 100 * np.finfo(float).eps * (x_factor * x_size + y_factor * y_size)
             if relative <= self.settings.rtol or at_floor:
                 r.destroy()
                 break
@@ -702,13 +703,7 @@ class _Refined:
         self._J_norms = {False: self.J.norm(PETSc.NormType.INFINITY), True: self.J.norm(PETSc.NormType.NORM_1)}
         self.cols = [col.copy() for col in cols]
         self.rows = [row.copy() for row in rows]
-        # each border vector's max-norm (as a column) and 1-norm (as a row), for the round-off floor
-        self._col_norms = np.array([[vec.norm(PETSc.NormType.INFINITY) for vec in self.cols],
-                                    [vec.norm(PETSc.NormType.NORM_1) for vec in self.cols]]).reshape(2, -1)
-        self._row_norms = np.array([[vec.norm(PETSc.NormType.INFINITY) for vec in self.rows],
-                                    [vec.norm(PETSc.NormType.NORM_1) for vec in self.rows]]).reshape(2, -1)
         self.D = np.array(D, dtype=float).reshape(self.k, self.k)
-        self._D_norm = float(np.abs(self.D).sum())  # bounds D's and D^T's max-norms alike
 
     def _configure_ksp(self, ksp: PETSc.KSP, settings: LinearSolverSettings) -> None:
         ksp.setTolerances(rtol=settings.inner_rtol, atol=0.0, max_it=settings.max_iterations)

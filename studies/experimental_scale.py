@@ -36,7 +36,6 @@ from dataclasses import replace
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
-from scipy.optimize import brentq
 
 from bifurcation.continuation import ContinuationSettings
 from bifurcation.eigen import StabilitySettings, StabilitySolver
@@ -45,7 +44,7 @@ from bifurcation.newton import load_field
 from bifurcation.switching import ConfirmedStability
 from forms.parameters import preset
 from forms.phase_separated import CONTINUATION, SWITCH, first_branch_point, follow
-from forms.spatial import Domain, marginal_k2, spatial_model
+from forms.spatial import Domain, finite_size_spinodal, spatial_model
 from studies._common import _parse_arguments, save
 from studies.bench_scaling import _peak_memory, rectangle
 
@@ -56,12 +55,6 @@ EVENTS = ("MatAssemblyBegin", "MatAssemblyEnd", "PCSetUp", "PCApply", "KSPSolve"
           "MatLUFactorNum", "MatSolve", "EPSSolve", "VecScatterBegin", "VecScatterEnd", "VecNorm", "VecMDot",
           "BuildTwoSided")
 log = logging.getLogger(__name__)
-
-
-def branch_point_filling(params, k: float) -> float:
-    """The filling fraction where the homogeneous gas turns unstable to the mode of wavenumber k
-    (the dispersion relation, 0D closures), on the rising side of the spinodal above F_START."""
-    return brentq(lambda f: float(marginal_k2(params, f)) - k * k, F_START, 0.9, xtol=1e-14)
 
 
 def _stages():
@@ -137,8 +130,8 @@ def run(domain: Domain, corrector: LinearSolverSettings, switched_corrector: Lin
     unknowns = problem.size() + 1
     setup = time.perf_counter() - started
     width = domain.rect_width if domain.dim == 2 else domain.length / 2
-    first = branch_point_filling(params, math.pi / domain.length)
-    second = branch_point_filling(params, min(2 * math.pi / domain.length, math.pi / width))  # (2, 0) or (0, 1)
+    first = finite_size_spinodal(params, math.pi / domain.length)
+    second = finite_size_spinodal(params, min(2 * math.pi / domain.length, math.pi / width))  # (2, 0) or (0, 1)
     log.info("%dD, L = %g, %d cells: %d unknowns on %d rank(s); first branch point expected at f = %.10f, "
              "the next at %.10f", domain.dim, domain.length, domain.cells, unknowns, MPI.COMM_WORLD.size, first,
              second)
