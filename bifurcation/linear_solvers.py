@@ -48,10 +48,12 @@ from dataclasses import dataclass, replace
 from typing import Protocol, Sequence
 
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from bifurcation.bordered import BorderedLayout, BorderedMatrix
 from bifurcation.errors import InputError
+from bifurcation import resources
 
 __all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
            "FallbackSolver",
@@ -112,8 +114,9 @@ class LinearSolverSettings:
                      "krylov" (KSP on the whole bordered matrix, block-elimination preconditioner)
     rtol             bordering, krylov: the relative residual of the whole bordered system
                      (||[f; g] - M [x; y]|| / ||[f; g]||) a solve must reach, default 1e-12, or
-                     else its round-off in every entry, 100 eps (||J|| ||x|| + ||B|| ||y||) in
-                     the max-norm (J's norm, or the border rows' 1-norms where larger)
+                     else its round-off in every entry, in the max-norm: 100 eps (||J|| ||x|| +
+                     ||B|| ||y||) in the field's rows, 100 eps (||C||_1 ||x|| + ||D|| ||y||) in the
+                     border's (their products summed pairwise)
     inner_rtol       bordering, krylov: the KSP's relative tolerance in each solve (default
                      1e-10; the refinement makes up the rest); -<prefix>ksp_rtol overrides it
     max_iterations   bordering, krylov: KSP iterations per solve (default 1000)
@@ -259,10 +262,8 @@ class FallbackSolver:
 
     def _direct_does_not_fit(self) -> str | None:
         """Why no direct factorisation can be made here (its memory), or None if it fits."""
-        from bifurcation.resources import memory_on_this_node
-
         n = self.J.getSize()[0]
-        need, have = memory_on_this_node(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().tompi4py())
+        need, have = resources.memory_on_this_node(n, self.J.getInfo()["nz_used"] / max(n, 1), self.J.getComm().tompi4py())
         if have is not None and need > have:
             return (f"a direct factorisation to fall back on would need an estimated {need / 1e9:.3g} GB, "
                     f"more than the {have / 1e9:.3g} GB available")
@@ -611,7 +612,9 @@ class DirectSolver:
         code = factor.getMumpsInfog(1)
         if code not in (-8, -9):
             return False
-        self._workspace = 2 * max(factor.getMumpsIcntl(14), 20)
+        workspace = 2 * max(factor.getMumpsIcntl(14), 20)
+        self._refuse_beyond_memory(code, workspace, factor.getMumpsInfog(16))
+        self._workspace = workspace
         log.info("MUMPS workspace too small (INFOG(1) = %d): ICNTL(14) -> %d, factorising again", code, self._workspace)
         self.counts["workspace_retries"] = self.counts.get("workspace_retries", 0) + 1
         pc.reset()
@@ -619,6 +622,23 @@ class DirectSolver:
         self.ksp.setOperators(self.matrix.mat)
         self._set_up()
         return True
+
+    def _refuse_beyond_memory(self, code: int, workspace: int, estimate_mb: int) -> None:
+        """Raise LinAlgError, naming the need, where a factorisation with `workspace` (ICNTL(14))
+        would not fit in this node's available memory. INFOG(16), the analysis's estimate of the
+        largest rank's in-core factorisation, scaled by the whole new relaxation, bounds it from
+        above. Each doubling multiplies the workspace: on the 1e6-unknown half-disk the third
+        (ICNTL(14) = 800) took a rank past 12 GB and the kernel killed the run, with all it had
+        computed. Decided on every rank alike (the smallest available memory of the ranks)."""
+        comm = self.J.getComm().tompi4py()
+        need = estimate_mb * 1e6 * (1 + workspace / 100.0) * resources.ranks_here(comm)
+        have = resources.available_bytes()
+        have = comm.allreduce(math.inf if have is None else have, op=MPI.MIN)
+        if need > have:
+            self._failed = True
+            raise np.linalg.LinAlgError(
+                f"MUMPS ran out of workspace (INFOG(1) = {code}), and a factorisation with ICNTL(14) = {workspace} "
+                f"would need up to {need / 1e9:.3g} GB on this node, which has {have / 1e9:.3g} GB available")
 
     def destroy(self) -> None:
         self.ksp.destroy()
@@ -646,9 +666,10 @@ class _Refined:
         size = np.sqrt(f.norm() ** 2 + g @ g)
         # the round-off floor's factors (below): of x, J's norm or the largest 1-norm of the border rows
         # that multiply it; of y, the max-norms of the border columns that multiply it, and D's
-        with_x, with_y = (self.cols, self.rows) if transpose else (self.rows, self.cols)
-        x_factor = max([self._J_norms[transpose], *(vec.norm(PETSc.NormType.NORM_1) for vec in with_x)])
-        y_factor = sum(vec.norm(PETSc.NormType.INFINITY) for vec in with_y) + float(np.abs(self.D).sum())
+        B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
+        B_factor = sum(vec.norm(PETSc.NormType.INFINITY) for vec in B)
+        C_factor = max((vec.norm(PETSc.NormType.NORM_1) for vec in C), default=0.0)
+        D_factor = float(np.abs(self.D).sum())
         x, y = self._correction(f, g, transpose)
         steps, history = 0, []
         while True:
@@ -656,12 +677,15 @@ class _Refined:
             relative = np.sqrt(r.norm() ** 2 + r_g @ r_g) / size if size > 0 else 0.0
             history.append(relative)
             # The residual's own round-off bounds what any solver can show: entry by entry about
-            # eps (|J| |x| + |B| |y|), whatever the right-hand side (a tangent's f is zero). Compared
-            # entry by entry, in the max-norm: in the 2-norm the round-off of 1e6 entries adds up
-            # to some 1e3 times one entry's, beyond rtol at the unknowns the iterative solvers are for.
+            # eps (|J| |x| + |B| |y|) in the field's rows and eps (|C| |x| + |D| |y|) in the
+            # border's (its dots summed pairwise, `_dots`), whatever the right-hand side (a
+            # tangent's f is zero). Compared entry by entry, in the max-norm: in the 2-norm the
+            # round-off of 1e6 entries adds up to some 1e3 times one entry's, beyond rtol at the
+            # unknowns the iterative solvers are for.
             x_size, y_size = x.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(y), initial=0.0))
-            at_floor = max(r.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(r_g), initial=0.0))) \
-                <= 100 * np.finfo(float).eps * (x_factor * x_size + y_factor * y_size)
+            floor = 100 * np.finfo(float).eps
+            at_floor = r.norm(PETSc.NormType.INFINITY) <= floor * (self._J_norms[transpose] * x_size + B_factor * y_size) \
+                and float(np.max(np.abs(r_g), initial=0.0)) <= floor * (C_factor * x_size + D_factor * y_size)
             if relative <= self.settings.rtol or at_floor:
                 r.destroy()
                 break
@@ -694,7 +718,7 @@ class _Refined:
         Jx.destroy()
         for j, col in enumerate(B):
             r.axpy(-y[j], col)
-        r_g = g - np.array([row.dot(x) for row in C]) - D @ y
+        r_g = g - _dots(x, C) - D @ y
         return r, r_g
 
     def _keep_borders(self, cols, rows, D) -> None:
@@ -863,9 +887,13 @@ class BorderingSolver(_Refined):
 
 
 def _dots(vec: PETSc.Vec, others) -> np.ndarray:
-    """[vec . other for other in others] in one reduction (petsc4py 3.18 has no Vec.mDot)."""
+    """[vec . other for other in others] in one reduction (petsc4py 3.18 has no Vec.mDot), each
+    rank's part summed pairwise. A BLAS dot (PETSc's VecDot) sums in a few running accumulators:
+    on the homogeneous branch, where a tangent and the arclength row are uniform fields, it was
+    off by 2500 u at 2.5e5 unknowns and 1e4 u at 1e6 (pairwise: under 10 u), above the refinement's
+    round-off floor, so that tangents could not be refined to it."""
     mine = vec.getArray(readonly=True)
-    local = np.array([mine @ other.getArray(readonly=True)[: mine.size] for other in others], dtype=float)
+    local = np.array([np.sum(mine * other.getArray(readonly=True)[: mine.size]) for other in others], dtype=float)
     comm = vec.getComm().tompi4py()
     return comm.allreduce(local) if comm.size > 1 else local
 

@@ -17,7 +17,7 @@ import math
 from bifurcation.errors import InputError
 
 __all__ = ["BASE_BYTES", "BYTES_PER_NONZERO", "estimated_bytes", "available_bytes", "memory_on_this_node",
-           "check_memory", "blas_library"]
+           "check_memory", "blas_library", "ranks_here"]
 
 BASE_BYTES = 120e6  # one rank's interpreter, dolfinx, PETSc and SLEPc, before any mesh
 BYTES_PER_NONZERO = 500.0  # per nonzero of a Jacobian row, per unknown (3.5 kB / 7 nonzeros, measured)
@@ -61,7 +61,7 @@ def blas_library() -> str | None:
     return None
 
 
-def _ranks_here(comm) -> int:
+def ranks_here(comm) -> int:
     """The ranks of `comm` that share this node's memory."""
     if comm is None or comm.size == 1:
         return 1
@@ -80,7 +80,7 @@ def memory_on_this_node(unknowns: float, nonzeros_per_row: float, comm=None) -> 
     part (every node is taken to be like this one)."""
     ranks = 1 if comm is None else comm.size
     need = estimated_bytes(unknowns, nonzeros_per_row, ranks)
-    return need * _ranks_here(comm) / ranks, available_bytes()
+    return need * ranks_here(comm) / ranks, available_bytes()
 
 
 def check_memory(what: str, unknowns: float, nonzeros_per_row: float, comm=None, advice: str = "") -> float:

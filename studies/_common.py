@@ -15,18 +15,21 @@ def run_study(name: str, doc: str, compute, plot, quick_points: int, points: int
 
     plot returns one matplotlib Figure (saved as NAME.png) or a dict of them by file name.
     """
-    args = _parse_arguments(name, doc, argv)
+    args = parse_arguments(name, doc, argv)
     data = compute(points=quick_points if args.quick else points)
     figures = plot(data)
     save(args.out, name, data, figures if isinstance(figures, dict) else {f"{name}.png": figures})
     return data
 
 
-def _parse_arguments(name: str, doc: str, argv=None) -> argparse.Namespace:
+def parse_arguments(name: str, doc: str, argv=None, options=None) -> argparse.Namespace:
+    """The study's --out and --quick, and whatever options(parser) adds; sets up the log."""
     parser = argparse.ArgumentParser(prog=f"python3 -m studies.{name}", description=doc.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("results") / name, help=f"output folder (default results/{name})")
     parser.add_argument("--quick", action="store_true", default=bool(os.environ.get("CI")),
                         help="coarser sampling (the default when CI is set)")
+    if options is not None:
+        options(parser)
     args = parser.parse_args(argv)
     # force: an imported library (dolfinx) may have given the root logger a handler already, which would
     # make basicConfig a no-op and the progress silent. Under MPI rank 0 alone speaks, as in the commands:

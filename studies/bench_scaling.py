@@ -57,6 +57,15 @@ def rectangle(unknowns: float) -> Domain:
     return Domain(dim=2, shape="rectangle", length=cells / CELLS_PER_DIAMETER, cells=cells, degree=1)
 
 
+def half_disk(unknowns: float) -> Domain:
+    """The P1 half-disk of about `unknowns` field dofs at the same cell size (gmsh's near-equilateral
+    triangles: a vertex per two of them, `Domain.estimated_unknowns`)."""
+    cell = 1.0 / CELLS_PER_DIAMETER
+    triangles = 2 * unknowns
+    diameter = math.sqrt(8 * triangles * math.sqrt(3) / 4 * cell**2 / math.pi)
+    return Domain(dim=2, shape="half-disk", length=diameter, cells=max(8, round(diameter / cell)), degree=1)
+
+
 def _seconds(call) -> float:
     """The wall time of one call (slowest rank)."""
     started = time.perf_counter()
@@ -133,7 +142,7 @@ def _perturb(model, domain: Domain) -> None:
     u.x.scatter_forward()
 
 
-def _peak_memory() -> dict:
+def peak_memory() -> dict:
     """Peak resident memory in MB so far: the largest rank's and the sum over ranks (sizes run in
     increasing order, so each size's figure is its own peak)."""
     import resource
@@ -172,7 +181,7 @@ def measure(unknowns: float, repeats: int, strategies=STRATEGIES, eigen: bool = 
             entry[f"eigen_{strategy}"] = _timed(lambda: counts.append(stability.compute().n_unstable), repeats)
             entry[f"n_unstable_{strategy}"] = counts[-1]
             stability.destroy()
-    entry["memory"] = _peak_memory()
+    entry["memory"] = peak_memory()
     return entry
 
 

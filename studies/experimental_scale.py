@@ -1,28 +1,39 @@
-"""The granular problem at experimental size: a 2D rectangle of about 1e6 unknowns, through its first
+"""The granular problem at experimental size: a 2D domain of about 1e6 unknowns, through its first
 branch point and onto the cluster branch, through that branch's fold, on every rank of the launch.
 
-fig3, Gamma = 0.9, a P1 rectangle of 4 cells per particle diameter, of sides L = 228 and 0.6 L
-(1,002,110 unknowns; `--quick`: 2e4). The homogeneous branch is continued in f from 0.79 with
-its eigenvalues at every point up to its first branch point, the mode cos(pi x/L), which is
-located. Its corrector's solves are iterative (FGMRES and hypre BoomerAMG, the bordered
-strategy `krylov`), through the branch point; the eigen-analysis's shift-and-invert is a
-factorisation, which fits in memory here. The cluster branch that leaves the branch point (one of
-the two mirror halves: the cluster at the wall x = 0) is followed down in f to its fold and
-stopped at its first point past it, without eigen-solves on the way; its corrector factorises,
-as `branches --solver auto` does wherever that fits (on the cluster states near the branch point
-the iterative solves fell back to a factorisation 16 times in 25 minutes at this size, two of
-them after 1000 FGMRES iterations). Its unstable count is then computed at its first point and on
-either side of its fold.
+fig3, Gamma = 0.9, P1 at 4 cells per particle diameter (`--quick`: 2e4 unknowns), on one of two
+domains (`--domain`):
 
-The modes of this branch do not depend on y, so its states are those of the interval of
-length L: the same run on the interval with the same cell size and with half of it gives the
-branch point and the fold that the rectangle must reproduce to within the discretisation error.
+* `rectangle` (the default): the rectangle of sides L = 228 and 0.6 L (1,002,111 unknowns), whose
+  first Neumann mode is cos(pi x/L);
+* `half-disk`: the half-disk of diameter 371 (about 1e6 unknowns on gmsh's triangles), whose first
+  mode is cos(theta) J_1(k r) with k = j'_11/a (a the radius): a cluster where the diameter meets
+  the rim.
+
+The homogeneous branch is continued in f from 0.79 with its eigenvalues at every point up to
+midway between its first and second branch points as the dispersion relation places them, and
+the first is located. Its corrector's solves are iterative (FGMRES and hypre BoomerAMG, the
+bordered strategy `krylov`), through the branch point; the eigen-analysis's shift-and-invert is a
+factorisation, which fits in memory here. The cluster branch that leaves the branch point (one of
+the two mirror halves) is followed down in f to its fold and stopped at its first point past it,
+without eigen-solves on the way; its corrector factorises, as `branches --solver auto` does
+wherever that fits (on the rectangle's cluster states near the branch point the iterative solves
+fell back to a factorisation 16 times in 25 minutes, two of them after 1000 FGMRES iterations).
+Its unstable count is then computed at its first point and on either side of its fold.
+
+What the domain must reproduce:
+* the rectangle: the modes of its branch do not depend on y, so its states are those of the
+  interval of length L. The same run on the interval with the same cell size and with half of
+  it gives the branch point and the fold to within the discretisation error;
+* the half-disk: the same run on the same half-disk at twice and four times the cell size, whose
+  branch points and folds converge towards it at P1's rate h^2 (the differences shrink by 4
+  per halving) and whose branch points tend to the dispersion relation's at j'_11/a.
 
 Reported: the unknowns, the peak memory of each rank, the time of every Newton iteration (the
 corrector's, tangents and event location included) and of every eigen-solve, the Krylov
 iterations at every point, each branch's time, and PETSc's events (set-up, solves, communication)
 of each stage. The JSON holds all of it; the plot shows the branches in (f, P) beside the
-interval's, and the Krylov iterations per point. The first state past the fold is written as
+references', and the Krylov iterations per point. The first state past the fold is written as
 fold.xdmf/.h5 for ParaView.
 """
 from __future__ import annotations
@@ -38,15 +49,16 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from bifurcation.continuation import ContinuationSettings
+from bifurcation.errors import ConvergenceError
 from bifurcation.eigen import StabilitySettings, StabilitySolver
 from bifurcation.linear_solvers import LinearSolverSettings
 from bifurcation.newton import load_field
 from bifurcation.switching import ConfirmedStability
 from forms.parameters import preset
 from forms.phase_separated import CONTINUATION, SWITCH, first_branch_point, follow
-from forms.spatial import Domain, finite_size_spinodal, spatial_model
-from studies._common import _parse_arguments, save
-from studies.bench_scaling import _peak_memory, rectangle
+from forms.spatial import Domain, finite_size_spinodal, mode_wavenumber, spatial_model
+from studies._common import parse_arguments, save
+from studies.bench_scaling import half_disk, peak_memory, rectangle
 
 GAMMA, F_START, F_LOW = 0.9, 0.79, 0.6
 NEV = 6
@@ -121,7 +133,7 @@ def run(domain: Domain, corrector: LinearSolverSettings, switched_corrector: Lin
     def pop(name):
         if stages:
             stages[name].pop()
-        memory[name] = _peak_memory()  # the peak so far: where it grows, that stage set it
+        memory[name] = peak_memory()  # the peak so far: where it grows, that stage set it
     started = time.perf_counter()
     push("mesh")
     model = spatial_model(params, domain, F_START, GAMMA)
@@ -129,69 +141,94 @@ def run(domain: Domain, corrector: LinearSolverSettings, switched_corrector: Lin
     problem = model.problem
     unknowns = problem.size() + 1
     setup = time.perf_counter() - started
-    width = domain.rect_width if domain.dim == 2 else domain.length / 2
-    first = finite_size_spinodal(params, math.pi / domain.length)
-    second = finite_size_spinodal(params, min(2 * math.pi / domain.length, math.pi / width))  # (2, 0) or (0, 1)
-    log.info("%dD, L = %g, %d cells: %d unknowns on %d rank(s); first branch point expected at f = %.10f, "
-             "the next at %.10f", domain.dim, domain.length, domain.cells, unknowns, MPI.COMM_WORLD.size, first,
-             second)
+    (k_first, multiplicity, label), (k_second, _, _) = domain.neumann_modes(2)
+    if multiplicity != 1:
+        raise RuntimeError(f"the {domain.shape}'s first mode {label} is not simple")
+    first, second = (finite_size_spinodal(params, k) for k in (k_first, k_second))
+    log.info("%s, L = %g, %d cells: %d unknowns on %d rank(s); first branch point (%s) expected at f = %.10f, "
+             "the next at %.10f", domain.shape, domain.length, domain.cells, unknowns, MPI.COMM_WORLD.size, label,
+             first, second)
     eigen = StabilitySolver(problem, StabilitySettings(nev=NEV, linear_solver=LinearSolverSettings("direct")))
     settings = ContinuationSettings(step=0.02, max_step=0.05, linear_solver=corrector)
     push("homogeneous")
     homogeneous, point = first_branch_point(model, (F_START, 0.5 * (first + second)), eigen, settings,
                                             on_point=_Progress())
     pop("homogeneous")
-    log.info("branch point at f = %.12f (dispersion relation %.12f), %d points, %.1f s", point.value, first,
-             len(homogeneous.points), homogeneous.seconds["total"])
+    k_found = mode_wavenumber(model, point.modes[0].u)
+    log.info("branch point at f = %.12f (dispersion relation %.12f), its mode's wavenumber %.8f (%.8f); "
+             "%d points, %.1f s", point.value, first, k_found, k_first, len(homogeneous.points),
+             homogeneous.seconds["total"])
     eigen.destroy()  # its factorisation (some 2 GB per rank at 1e6 unknowns) is not needed on the way
-    push("switched")
-    (phase,) = follow(model, point, (F_LOW, point.value), replace(CONTINUATION, linear_solver=switched_corrector),
-                      switch_settings=replace(SWITCH, signs=(1,)), stability=False, keep_states=True,
-                      directions=(0,), on_point=_Progress(stop_past_fold=True))
-    pop("switched")
-    branch = phase.switched.branch
-    values = branch.values("f")
-    if not phase.folds or branch.stop_reason != "on_point":
-        raise RuntimeError(f"the cluster branch did not turn at a fold above f = {F_LOW} ({branch.stop_reason})")
-    past = len(values) - 1  # the first point past the fold, and the last before it
-    log.info("fold at f = %.10f, p = %.10f (between points %d and %d); the branch %.1f s", phase.folds[0]["f"],
-             phase.folds[0]["p"], past - 1, past, branch.seconds["total"])
-    # a solver of its own, its count changes confirmed by fresh solves: warm-started from the gas's
-    # modes or from a state far along the branch, a window can hold a spurious eigenvalue
-    eigen = ConfirmedStability(problem, StabilitySettings(nev=NEV, linear_solver=LinearSolverSettings("direct")))
-    push("eigen_switched")
-    chosen = (0, past - 1, past)
-    spectra = [dict(_stability_at(model, eigen, phase.states[i]), point=i) for i in chosen]
-    pop("eigen_switched")
-    if fold_file is not None:
-        from bifurcation.fields import FieldSeries
-
-        series = FieldSeries(fold_file, model.mesh, {"zeta": model.zeta_expression()}, time="f", constants=("f",))
-        load_field(problem, phase.states[past].u, phase.states[past].s)
-        series.write(float(values[past]), {"f": float(values[past])})
-        series.close()
     record = {
-        "dim": domain.dim, "length": domain.length, "width": None if domain.dim == 1 else domain.rect_width,
+        "shape": domain.shape, "dim": domain.dim, "length": domain.length,
+        "width": domain.rect_width if domain.shape == "rectangle" else None, "cell_size": domain.length / domain.cells,
         "cells": domain.cells, "unknowns": unknowns, "ranks": MPI.COMM_WORLD.size, "corrector": corrector.strategy,
         "switched_corrector": switched_corrector.strategy,
         "setup_s": setup,
         "dispersion_branch_point_f": first, "branch_point_f": point.value,
+        "mode_wavenumber": {"neumann": k_first, "found": k_found},
         "homogeneous": _branch_record(homogeneous),
-        "switched": {**_branch_record(branch), "p": branch.values("p").tolist(), "folds": phase.folds,
-                     "first_past_fold": past},
-        "spectra": spectra,
         "eigen_solve_s": {"homogeneous_mean": homogeneous.seconds.get("eigen_eigen", 0.0)
-                          / max(homogeneous.counts.get("eigen_solves", 0), 1),
-                          "switched": [s["seconds"] for s in spectra]},
-        "peak_memory": _peak_memory(), "peak_memory_after": memory,
-        "total_s": time.perf_counter() - started,
+                          / max(homogeneous.counts.get("eigen_solves", 0), 1)},
     }
-    phase.destroy()
+    push("switched")
+    try:
+        (phase,) = follow(model, point, (F_LOW, point.value), replace(CONTINUATION, linear_solver=switched_corrector),
+                          switch_settings=replace(SWITCH, signs=(1,)), stability=False, keep_states=True,
+                          directions=(0,), on_point=_Progress(stop_past_fold=True))
+        failure = None
+    except ConvergenceError as error:
+        phase, failure = None, str(error)
+    finally:
+        pop("switched")
+    branch = None if phase is None else phase.switched.branch
+    if phase is not None and (not phase.folds or branch.stop_reason != "on_point"):
+        failure = phase.switched.error or f"the cluster branch did not turn at a fold above f = {F_LOW} " \
+                                          f"({branch.stop_reason})"
+    if failure is not None:
+        # what was computed is kept: the homogeneous branch, its branch point, the points before the failure
+        log.error("the cluster branch was not followed to its fold: %s", failure)
+        record["switched"] = {"error": failure, **({} if branch is None else
+                                                   {**_branch_record(branch), "p": branch.values("p").tolist()})}
+    else:
+        past = len(branch.points) - 1  # the first point past the fold, and the last before it
+        log.info("fold at f = %.10f, p = %.10f (between points %d and %d); the branch %.1f s", phase.folds[0]["f"],
+                 phase.folds[0]["p"], past - 1, past, branch.seconds["total"])
+        record["switched"] = {**_branch_record(branch), "p": branch.values("p").tolist(), "folds": phase.folds,
+                              "first_past_fold": past, "error": None}
+        push("eigen_switched")
+        record["spectra"] = _cluster_stability(model, phase, past)
+        pop("eigen_switched")
+        record["eigen_solve_s"]["switched"] = [s["seconds"] for s in record["spectra"]]
+        if fold_file is not None:
+            _write_state(model, phase.states[past], fold_file)
+    record.update({"peak_memory": peak_memory(), "peak_memory_after": memory, "total_s": time.perf_counter() - started})
+    if phase is not None:
+        phase.destroy()
     point.destroy()
     for bp in homogeneous.branch_points[1:]:
         bp.destroy()
-    eigen.destroy()
     return record
+
+
+def _cluster_stability(model, phase, past: int) -> list[dict]:
+    """The unstable count at the cluster branch's first point and on either side of its fold."""
+    # a solver of its own, its count changes confirmed by fresh solves: warm-started from the gas's
+    # modes or from a state far along the branch, a window can hold a spurious eigenvalue
+    eigen = ConfirmedStability(model.problem, StabilitySettings(nev=NEV, linear_solver=LinearSolverSettings("direct")))
+    spectra = [dict(_stability_at(model, eigen, phase.states[i]), point=i) for i in (0, past - 1, past)]
+    eigen.destroy()
+    return spectra
+
+
+def _write_state(model, state, path) -> None:
+    """`state` as an XDMF/HDF5 pair for ParaView, its f as the time and as field data."""
+    from bifurcation.fields import FieldSeries
+
+    series = FieldSeries(path, model.mesh, {"zeta": model.zeta_expression()}, time="f", constants=("f",))
+    load_field(model.problem, state.u, state.s)
+    series.write(float(state.p), {"f": float(state.p)})
+    series.close()
 
 
 def _branch_record(branch) -> dict:
@@ -205,27 +242,46 @@ def _branch_record(branch) -> dict:
             "n_unstable": [None if p.stability is None else p.stability["n_unstable"] for p in branch.points]}
 
 
-def compute(quick: bool, out=None) -> dict:
+def _references(domain: Domain) -> list[Domain]:
+    """What `domain`'s branch point and fold are checked against (see the module's doc)."""
+    if domain.shape == "rectangle":
+        return [Domain(dim=1, shape="interval", length=domain.length, cells=cells, degree=1)
+                for cells in (domain.cells, 2 * domain.cells)]
+    return [replace(domain, cells=round(domain.cells / coarsening)) for coarsening in (2, 4)]
+
+
+def _label(run_record: dict, cell_size: float) -> str:
+    ratio = run_record["cell_size"] / cell_size
+    size = "h" if abs(ratio - 1) < 1e-3 else (f"{ratio:.0f}h" if ratio > 1 else f"h/{1 / ratio:.0f}")
+    return f"{run_record['shape']}, {size}"
+
+
+def compute(quick: bool, shape: str = "rectangle", out=None) -> dict:
     PETSc.Log.begin()
     stages = _stages()
-    plane = rectangle(2e4 if quick else 1e6)
+    plane = (rectangle if shape == "rectangle" else half_disk)(2e4 if quick else 1e6)
     krylov, direct = LinearSolverSettings("krylov"), LinearSolverSettings("direct")
-    data = {"gamma": GAMMA, "runs": []}
-    rect = run(plane, krylov, direct, stages, None if out is None else out / "fold.xdmf")
-    rect["petsc_events"] = {name: _events(stage) for name, stage in stages.items()}
-    data["runs"].append(rect)
-    for cells in (plane.cells, 2 * plane.cells):
-        line = Domain(dim=1, shape="interval", length=plane.length, cells=cells, degree=1)
-        data["runs"].append(run(line, direct, direct))
-    rect, coarse, fine = data["runs"]
+    data = {"gamma": GAMMA, "shape": shape, "runs": []}
+    main = run(plane, krylov, direct, stages, None if out is None else out / "fold.xdmf")
+    main["petsc_events"] = {name: _events(stage) for name, stage in stages.items()}
+    data["runs"].append(main)
+    for reference in _references(plane):
+        data["runs"].append(run(reference, direct, direct))
+    h = main["cell_size"]
+    labels = [_label(r, h) for r in data["runs"]]
+    folded = [(label, r["switched"]["folds"][0]) for label, r in zip(labels, data["runs"]) if r["switched"]["error"] is None]
     data["comparison"] = {
-        "branch_point_f": {"rectangle": rect["branch_point_f"], "interval_h": coarse["branch_point_f"],
-                           "interval_h/2": fine["branch_point_f"], "dispersion": rect["dispersion_branch_point_f"]},
-        "fold_f": {"rectangle": rect["switched"]["folds"][0]["f"], "interval_h": coarse["switched"]["folds"][0]["f"],
-                   "interval_h/2": fine["switched"]["folds"][0]["f"]},
-        "fold_p": {"rectangle": rect["switched"]["folds"][0]["p"], "interval_h": coarse["switched"]["folds"][0]["p"],
-                   "interval_h/2": fine["switched"]["folds"][0]["p"]},
+        "branch_point_f": {**{label: r["branch_point_f"] for label, r in zip(labels, data["runs"])},
+                           "dispersion": main["dispersion_branch_point_f"]},
+        "fold_f": {label: fold["f"] for label, fold in folded},
+        "fold_p": {label: fold["p"] for label, fold in folded},
     }
+    if shape != "rectangle":
+        # on meshes at h, 2h, 4h an error c h^q makes successive differences in the ratio 2^q
+        for quantity, found in data["comparison"].items():
+            if all(label in found for label in labels):
+                fine, medium, coarse = (found[label] for label in labels)
+                found["observed_order"] = math.log2(abs((coarse - medium) / (medium - fine)))
     for quantity, found in data["comparison"].items():
         log.info("%s: %s", quantity, ", ".join(f"{where} {value:.10f}" for where, value in found.items()))
     return data
@@ -238,39 +294,50 @@ def plot(data: dict):
     import matplotlib.pyplot as plt
 
     figure, (branches, krylov) = plt.subplots(1, 2, figsize=(11, 4.2))
-    rect, coarse, fine = data["runs"]
-    for run_record, style, label in ((rect, "-", f"rectangle, {rect['unknowns']:,} unknowns, {rect['ranks']} rank(s)"),
-                                     (coarse, "--", "interval, the same cell size"),
-                                     (fine, ":", "interval, half the cell size")):
+    main = data["runs"][0]
+    h = main["cell_size"]
+    for run_record, style in zip(data["runs"], ("-", "--", ":")):
+        label = _label(run_record, h)
+        if run_record is main:
+            label += f", {main['unknowns']:,} unknowns, {main['ranks']} rank(s)"
         switched = run_record["switched"]
-        branches.plot(switched["f"], switched["p"], style, label=label)
-    fold = rect["switched"]["folds"][0]
-    branches.plot([fold["f"]], [fold["p"]], "ko", label="fold (rectangle)")
+        if "p" in switched:
+            branches.plot(switched["f"], switched["p"], style,
+                          label=label if switched["error"] is None else label + " (stopped before its fold)")
+    if main["switched"]["error"] is None:
+        fold = main["switched"]["folds"][0]
+        branches.plot([fold["f"]], [fold["p"]], "ko", label=f"fold ({main['shape']})")
     branches.set_xlabel("filling fraction f")
     branches.set_ylabel("pressure P")
     branches.set_title(f"cluster branch from the first branch point, Gamma = {data['gamma']:g}")
-    branches.legend(fontsize=8)
+    if branches.get_legend_handles_labels()[0]:
+        branches.legend(fontsize=8)
     for name, marker in (("homogeneous", "s"), ("switched", "o")):
-        its = rect[name]["newton_iterations"]
-        solver = rect["corrector" if name == "homogeneous" else "switched_corrector"]
+        its = main[name].get("newton_iterations", [])
+        solver = main["corrector" if name == "homogeneous" else "switched_corrector"]
         krylov.plot(range(len(its)), its, marker + "-", label=f"{name} branch ({solver}): Newton iterations")
-    its = rect["homogeneous"]["krylov_iterations"]
+    its = main["homogeneous"]["krylov_iterations"]
     krylov.plot(range(len(its)), np.array(its) / 50.0, "s:", label="homogeneous branch: Krylov iterations / 50")
     krylov.set_xlabel("point")
     krylov.set_ylabel("iterations since the previous point")
-    krylov.set_title("the correctors on the rectangle")
+    krylov.set_title(f"the correctors on the {main['shape']}")
     krylov.legend(fontsize=8)
     figure.tight_layout()
     return figure
 
 
 def main(argv=None) -> dict:
-    args = _parse_arguments("experimental_scale", __doc__, argv)
+    args = parse_arguments("experimental_scale", __doc__, argv, lambda parser: parser.add_argument(
+        "--domain", choices=("rectangle", "half-disk"), default="rectangle", help="the domain (default rectangle)"))
     if MPI.COMM_WORLD.rank == 0:
         args.out.mkdir(parents=True, exist_ok=True)
     MPI.COMM_WORLD.barrier()
-    data = compute(args.quick, args.out)
+    data = compute(args.quick, args.domain, args.out)
     save(args.out, "experimental_scale", data, {"experimental_scale.png": plot(data)})
+    failures = [run_record["switched"]["error"] for run_record in data["runs"] if run_record["switched"]["error"]]
+    if failures:
+        raise SystemExit(f"experimental_scale: {len(failures)} cluster branch(es) not followed to a fold (in the JSON): "
+                         + "; ".join(failures))
     return data
 
 

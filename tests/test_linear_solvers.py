@@ -114,6 +114,34 @@ def test_a_tangents_right_hand_side_is_refined_to_the_round_off_floor_and_no_fur
 
 
 @pytest.mark.mpi
+def test_the_refinements_border_products_are_accurate_on_uniform_fields():
+    """On the homogeneous branch a tangent and the arclength row are uniform fields. A BLAS dot of 1e6
+    such terms was off by 1e4 unit round-offs (u) here, above the refinement's floor for the border
+    rows, 100 eps |c|_1 |x|_inf; the pairwise sums stay within a few u of the exact sum (math.fsum
+    of the same products, rounded once each)."""
+    import math
+
+    from bifurcation.linear_solvers import _dots
+
+    n = 10**6
+    comm = MPI.COMM_WORLD
+    x, c, drifting = (PETSc.Vec().createMPI((PETSc.DECIDE, n), comm=comm) for _ in range(3))
+    start, end = x.getOwnershipRange()
+    index = np.arange(start, end)
+    x.getArray()[:] = 1.0
+    c.getArray()[:] = 0.97 / n
+    drifting.getArray()[:] = (1.0 + 1e-3 * np.sin(index)) / n  # a field that is not uniform
+    unit = np.finfo(float).eps / 2
+    found = _dots(x, [c, drifting])
+    for value, row in zip(found, (c, drifting)):
+        products = comm.allgather((row.getArray(readonly=True) * x.getArray(readonly=True)).tolist())
+        exact = math.fsum(p for part in products for p in part)
+        assert abs(value - exact) <= 20 * unit * exact
+    for vec in (x, c, drifting):
+        vec.destroy()
+
+
+@pytest.mark.mpi
 @pytest.mark.parametrize("strategy", ["reused", "bordering", "krylov"])
 def test_regular_field_block_and_a_new_state(strategy):
     # lambda = 1 (J regular, indefinite), then J at another state with another row and

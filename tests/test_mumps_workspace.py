@@ -4,6 +4,7 @@ import pytest
 from petsc4py import PETSc
 
 from bifurcation.continuation import ContinuationSettings, continuation
+from bifurcation.errors import ConvergenceError
 from forms.parameters import preset
 from forms.spatial import Domain, spatial_model
 
@@ -21,11 +22,15 @@ def workspace_option():
         options[OPTION] = before
 
 
-def _branch(options, relaxation):
+def _model(options, relaxation):
     # an elastic gas (R = 0) on a long interval next to the bulk spinodal: the border's zero block
     # delays pivots beyond what the analysis estimated (INFOG(1) = -9 without extra workspace)
     options[OPTION] = relaxation
-    model = spatial_model(preset("fig3", R=0.0), Domain(1, "interval", 400.0, None, 1600, 1), 0.79, 0.9)
+    return spatial_model(preset("fig3", R=0.0), Domain(1, "interval", 400.0, None, 1600, 1), 0.79, 0.9)
+
+
+def _branch(options, relaxation, model=None):
+    model = _model(options, relaxation) if model is None else model
     return continuation(model.problem, "f", (0.79, 0.80), ContinuationSettings(step=0.01, max_step=0.01))
 
 
@@ -38,3 +43,16 @@ def test_a_workspace_shortfall_is_refactorised_with_more_and_changes_nothing(wor
     assert generous.counts.get("workspace_retries", 0) == 0
     assert len(short.points) == len(generous.points)
     assert np.allclose(short.values("p"), generous.values("p"), rtol=1e-12, atol=0)
+
+
+@pytest.mark.mpi
+def test_a_workspace_retry_that_cannot_fit_in_memory_fails_with_its_need(workspace_option, monkeypatch):
+    # MUMPS's analysis estimates this factorisation at about 1 MB: with 1 MB left, the
+    # doubled workspace cannot fit, and the solve fails naming it instead of allocating it; the
+    # continuation says where it stopped and why
+    import bifurcation.resources
+
+    model = _model(workspace_option, 0)  # the mesh is built while the memory is there
+    monkeypatch.setattr(bifurcation.resources, "available_bytes", lambda: 1e6)
+    with pytest.raises(ConvergenceError, match=r"ICNTL\(14\) = 40 would need up to .* GB on this node, which has 0.001 GB"):
+        _branch(workspace_option, 0, model)
