@@ -51,9 +51,9 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from bifurcation import resources
 from bifurcation.bordered import BorderedLayout, BorderedMatrix
 from bifurcation.errors import InputError
-from bifurcation import resources
 
 __all__ = ["LinearSolverSettings", "BorderedLinearSolver", "DirectSolver", "BorderingSolver", "KrylovSolver",
            "FallbackSolver",
@@ -664,12 +664,13 @@ class _Refined:
         started = time.perf_counter()
         g = np.asarray(g, dtype=float)
         size = np.sqrt(f.norm() ** 2 + g @ g)
-        # the round-off floor's factors (below): of x, J's norm or the largest 1-norm of the border rows
-        # that multiply it; of y, the max-norms of the border columns that multiply it, and D's
+        # the round-off floor's factors (below): in the field's rows, the max-norms of the border
+        # columns B; in the border's, the largest 1-norm of the border rows C, and D's entries
         B, C = (self.rows, self.cols) if transpose else (self.cols, self.rows)
         B_factor = sum(vec.norm(PETSc.NormType.INFINITY) for vec in B)
         C_factor = max((vec.norm(PETSc.NormType.NORM_1) for vec in C), default=0.0)
         D_factor = float(np.abs(self.D).sum())
+        floor = 100 * np.finfo(float).eps
         x, y = self._correction(f, g, transpose)
         steps, history = 0, []
         while True:
@@ -683,7 +684,6 @@ class _Refined:
             # round-off of 1e6 entries adds up to some 1e3 times one entry's, beyond rtol at the
             # unknowns the iterative solvers are for.
             x_size, y_size = x.norm(PETSc.NormType.INFINITY), float(np.max(np.abs(y), initial=0.0))
-            floor = 100 * np.finfo(float).eps
             at_floor = r.norm(PETSc.NormType.INFINITY) <= floor * (self._J_norms[transpose] * x_size + B_factor * y_size) \
                 and float(np.max(np.abs(r_g), initial=0.0)) <= floor * (C_factor * x_size + D_factor * y_size)
             if relative <= self.settings.rtol or at_floor:

@@ -188,14 +188,12 @@ def run(domain: Domain, corrector: LinearSolverSettings, switched_corrector: Lin
     if failure is not None:
         # what was computed is kept: the homogeneous branch, its branch point, the points before the failure
         log.error("the cluster branch was not followed to its fold: %s", failure)
-        record["switched"] = {"error": failure, **({} if branch is None else
-                                                   {**_branch_record(branch), "p": branch.values("p").tolist()})}
+        record["switched"] = {"error": failure, **({} if branch is None else _branch_record(branch))}
     else:
         past = len(branch.points) - 1  # the first point past the fold, and the last before it
         log.info("fold at f = %.10f, p = %.10f (between points %d and %d); the branch %.1f s", phase.folds[0]["f"],
                  phase.folds[0]["p"], past - 1, past, branch.seconds["total"])
-        record["switched"] = {**_branch_record(branch), "p": branch.values("p").tolist(), "folds": phase.folds,
-                              "first_past_fold": past, "error": None}
+        record["switched"] = {**_branch_record(branch), "folds": phase.folds, "first_past_fold": past, "error": None}
         push("eigen_switched")
         record["spectra"] = _cluster_stability(model, phase, past)
         pop("eigen_switched")
@@ -232,7 +230,7 @@ def _write_state(model, state, path) -> None:
 
 
 def _branch_record(branch) -> dict:
-    return {"f": branch.values("f").tolist(), "newton_iterations": [p.newton_iterations for p in branch.points],
+    return {"f": branch.values("f").tolist(), "p": branch.values("p").tolist(), "newton_iterations": [p.newton_iterations for p in branch.points],
             "krylov_iterations": [p.krylov_iterations for p in branch.points],
             "newton_reason": [p.newton_reason for p in branch.points],
             "newton_residual": [p.newton_residual for p in branch.points],
