@@ -12,10 +12,15 @@ import types
 import dolfinx.fem.petsc as _petsc
 from dolfinx import fem
 
+from bifurcation.jit import remember_loaded_modules
+
 __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
            "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size",
            "blocked_space", "cell_dofs"]
+
+remember_loaded_modules()  # before the first form is compiled
+
 
 def _keyword(function, new: str, old: str) -> str:
     """The name under which `function` takes an argument that was renamed from `old` to `new`."""

@@ -9,10 +9,12 @@ compiles once more; an entry written to recently may belong to a compilation in 
 elsewhere: it is waited for once more, then named in the error.
 
 The cache folder is dolfinx's JIT option `cache_dir`, by default `$XDG_CACHE_HOME/fenics`
-(`~/.cache/fenics`).
+(`~/.cache/fenics`). `remember_loaded_modules` (installed when `bifurcation._compat` is imported)
+keeps each module FFCx loads from it for the life of the process.
 """
 from __future__ import annotations
 
+import inspect
 import logging
 import re
 import time
@@ -21,7 +23,7 @@ from typing import Callable, TypeVar
 
 from bifurcation.errors import EnvironmentFault
 
-__all__ = ["stale_entry", "retrying", "STALE_AFTER_S"]
+__all__ = ["stale_entry", "retrying", "remember_loaded_modules", "STALE_AFTER_S"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -78,3 +80,32 @@ def _named(source: Path | None, error: BaseException) -> str:
         return f"the JIT compilation timed out twice ({str(error).splitlines()[0]})"
     return (f"the JIT cache entry {source} is unfinished and was written {_age(source):.0f} s ago; if no other run "
             f"is compiling, remove {source} (an interrupted compilation left it) and run again")
+
+
+def remember_loaded_modules() -> None:
+    """FFCx loads a cached form's module anew at every fem.form: a FileFinder over the whole cache
+    folder, which lists it (some 2000 files after a test suite: 1.6 s of a 26 s test file, 7%).
+    The module of one signature is the same library for the life of the process, so each is
+    looked up once (after this process compiled it, once more). FFCx 0.5 to 0.11 keep that lookup in jit.get_cached_module(module_name,
+    object_names, cache_dir, timeout); a release without it is left as it is."""
+    try:
+        from ffcx.codegeneration import jit
+    except ImportError:
+        return
+    lookup = getattr(jit, "get_cached_module", None)
+    if lookup is None or getattr(lookup, "remembers", False) \
+            or list(inspect.signature(lookup).parameters)[:3] != ["module_name", "object_names", "cache_dir"]:
+        return
+    loaded = {}
+
+    def get_cached_module(module_name, object_names, cache_dir, *args, **kwargs):
+        key = (str(cache_dir), module_name, tuple(object_names))
+        if key not in loaded:
+            found = lookup(module_name, object_names, cache_dir, *args, **kwargs)
+            if found[0] is None:  # a miss: this process compiles it (and loads it through another path)
+                return found
+            loaded[key] = found
+        return loaded[key]
+
+    get_cached_module.remembers = True
+    jit.get_cached_module = get_cached_module

@@ -48,6 +48,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from bifurcation import io
 from bifurcation.continuation import ContinuationSettings
 from bifurcation.errors import ConvergenceError
 from bifurcation.eigen import StabilitySettings, StabilitySolver
@@ -248,6 +249,12 @@ def _references(domain: Domain) -> list[Domain]:
     return [replace(domain, cells=round(domain.cells / coarsening)) for coarsening in (2, 4)]
 
 
+def _keep(out, data: dict) -> None:
+    """The runs so far as out/experimental_scale.json, marked incomplete (the final write replaces it)."""
+    if out is not None and io.is_root():
+        io.write_json(out / "experimental_scale.json", {**data, "complete": False})
+
+
 def _label(run_record: dict, cell_size: float) -> str:
     ratio = run_record["cell_size"] / cell_size
     size = "h" if abs(ratio - 1) < 1e-3 else (f"{ratio:.0f}h" if ratio > 1 else f"h/{1 / ratio:.0f}")
@@ -264,6 +271,7 @@ def compute(quick: bool, shape: str = "rectangle", out=None) -> dict:
     main["petsc_events"] = {name: _events(stage) for name, stage in stages.items()}
     data["runs"].append(main)
     for reference in _references(plane):
+        _keep(out, data)  # the 1e6 run is an hour's work: a kill during its references must not lose it
         data["runs"].append(run(reference, direct, direct))
     h = main["cell_size"]
     labels = [_label(r, h) for r in data["runs"]]
@@ -282,6 +290,7 @@ def compute(quick: bool, shape: str = "rectangle", out=None) -> dict:
                 found["observed_order"] = math.log2(abs((coarse - medium) / (medium - fine)))
     for quantity, found in data["comparison"].items():
         log.info("%s: %s", quantity, ", ".join(f"{where} {value:.10f}" for where, value in found.items()))
+    data["complete"] = True
     return data
 
 

@@ -1,6 +1,7 @@
 import fcntl
 import inspect
 import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -44,29 +45,60 @@ def run_env():
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "xdist_group(name): run on one pytest-xdist worker (--dist loadgroup)")
-    config.addinivalue_line("markers", "mpirun: starts mpirun; under pytest-xdist such a test runs alone")
+    config.addinivalue_line("markers", "mpirun: launches several MPI ranks (`launch`); dealt out between the other tests")
+
+
+# Under pytest-xdist every test holds the suite's lock shared (`pytest_runtest_protocol`), and a
+# launch of several MPI ranks (`launch`) holds it exclusively while it runs. Open MPI's ranks poll
+# while they wait, and each collective waits for the slowest rank: beside a busy worker on two
+# cores, a 3-rank Bratu fold of 3 s took 27 s. Only the launch waits for the other worker, not the
+# rest of its test (a serial reference run of the same command keeps both cores busy). A turnstile
+# in front of the lock lets a waiting launch in before the other worker's next test.
+_LOCKS: dict = {}
+
+
+def _ranks(command) -> int:
+    """The rank count of an `mpirun ... -n N ...` command (1 for any other)."""
+    if not command or Path(str(command[0])).name not in ("mpirun", "mpiexec"):
+        return 1
+    for flag in ("-n", "-np"):
+        if flag in command:
+            return int(command[command.index(flag) + 1])
+    return 1
+
+
+def launch(command, **kwargs) -> subprocess.CompletedProcess:
+    """subprocess.run(command, **kwargs), alone on the machine if it starts several MPI ranks."""
+    if _ranks(command) < 2 or not _LOCKS:
+        return subprocess.run(command, **kwargs)
+    turnstile, lock = _LOCKS["turnstile"], _LOCKS["lock"]
+    fcntl.flock(lock, fcntl.LOCK_UN)  # first: a test that waits below must hold no lock, or two launches deadlock
+    fcntl.flock(turnstile, fcntl.LOCK_EX)
+    fcntl.flock(lock, fcntl.LOCK_EX)
+    try:
+        return subprocess.run(command, **kwargs)
+    finally:
+        fcntl.flock(lock, fcntl.LOCK_SH)
+        fcntl.flock(turnstile, fcntl.LOCK_UN)
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    """Under pytest-xdist, a test marked `mpirun` runs alone: its setup, call and teardown hold a lock
-    that every other test takes shared. Open MPI's ranks poll while they wait, and each collective
-    waits for the slowest rank: beside a busy worker on two cores, a 3-rank Bratu fold of 3 s took
-    27 s. A turnstile in front of the shared lock lets a waiting mpirun test in before the other
-    worker's next test."""
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
     if run is None:
         yield
         return
-    alone = item.get_closest_marker("mpirun") is not None
     folder = Path(tempfile.gettempdir())
     with open(folder / f"granular-bif-tests-{run}.turnstile", "a") as turnstile, \
             open(folder / f"granular-bif-tests-{run}.lock", "a") as lock:
         fcntl.flock(turnstile, fcntl.LOCK_EX)
-        if not alone:
-            fcntl.flock(turnstile, fcntl.LOCK_UN)
-        fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
-        yield
+        fcntl.flock(turnstile, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_SH)
+        _LOCKS.update(turnstile=turnstile, lock=lock)
+        try:
+            yield
+        finally:
+            _LOCKS.clear()
 
 
 # The files whose tests take longest (in this order, --durations of the whole suite): handed out
@@ -101,8 +133,8 @@ def pytest_collection_modifyitems(config, items):
     folder = Path(__file__).resolve().parent
     rank = lambda item: next((i for i, name in enumerate(LONGEST) if item.nodeid.startswith(f"tests/{name}")), len(LONGEST))
     items.sort(key=rank)  # stable: the order within a file is kept
-    # tests that start mpirun run alone (`pytest_runtest_protocol`): dealt out between the others,
-    # so that neither worker waits at the lock for long
+    # a launch waits for the other worker's test to end: with the launching tests dealt out between
+    # the others, that is seldom another launching test's serial part (one core busy)
     mpirun = [item for item in items if item.get_closest_marker("mpirun")]
     others = [item for item in items if not item.get_closest_marker("mpirun")]
     items[:] = [item for pair in zip(mpirun, others) for item in pair] + others[len(mpirun):] + mpirun[len(others):]

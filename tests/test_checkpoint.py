@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_env
+from conftest import ROOT, launch, run_env
 
 BRANCHES = ["branches", "--dim", "1", "--length", "60", "--cells", "240", "--f-start", "0.5", "--f-stop", "0.9",
             "--step", "0.03", "--quiet"]
@@ -107,11 +107,11 @@ def test_resume_refuses_another_run(tmp_path, change, words):
 def test_parallel_checkpoint_resumes_on_its_ranks_and_refuses_others(tmp_path):
     args = ["branches", "--length", "40", "--cells", "80", "--f-start", "0.8", "--f-stop", "0.84", "--quiet"]
     mpirun = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2"]
-    subprocess.run([*mpirun, *_command(*args, "--max-steps", "3", "--out", str(tmp_path))], cwd=ROOT, env=run_env(),
+    launch([*mpirun, *_command(*args, "--max-steps", "3", "--out", str(tmp_path))], cwd=ROOT, env=run_env(),
                    check=True, capture_output=True, timeout=600)
     refused = _run(*args, "--resume", str(tmp_path), check=False)
     assert refused.returncode == 2 and "written by 2 MPI rank(s)" in refused.stderr
-    done = subprocess.run([*mpirun, *_command(*args, "--resume", str(tmp_path), "--json")], cwd=ROOT, env=run_env(),
+    done = launch([*mpirun, *_command(*args, "--resume", str(tmp_path), "--json")], cwd=ROOT, env=run_env(),
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     whole = json.loads(_run(*args, "--json").stdout)

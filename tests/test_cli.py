@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import run_env
+from conftest import launch, run_env
 from forms.homogeneous import homogeneous_state
 from forms.parameters import preset
 
@@ -18,7 +18,7 @@ def granular_bif(*args, mpi_ranks=None):
     command = [str(Path(sys.executable).parent / "granular-bif"), *args]
     if mpi_ranks:
         command = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", str(mpi_ranks), *command]
-    return subprocess.run(command, capture_output=True, text=True, env=run_env(), timeout=120)
+    return launch(command, capture_output=True, text=True, env=run_env(), timeout=120)
 
 
 def test_homogeneous_json_matches_the_library():
@@ -134,7 +134,7 @@ def test_mpi_starts_with_the_single_node_settings_alone_and_under_mpirun():
     code = "from mpi4py import MPI; count = MPI.COMM_WORLD.allreduce(1); MPI.COMM_WORLD.rank or print(count)"
     alone = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert alone.returncode == 0 and alone.stdout.split() == ["1"], alone.stderr
-    ranks = subprocess.run(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", code],
+    ranks = launch(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", code],
                            env=env, capture_output=True, text=True, timeout=120)
     assert ranks.returncode == 0 and ranks.stdout.split() == ["2"], ranks.stderr
 

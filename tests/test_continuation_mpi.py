@@ -1,12 +1,11 @@
 """The same branch, to solver tolerance, on 1, 2 and 3 MPI ranks."""
 import json
-import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_env
+from conftest import ROOT, launch, run_env
 
 MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 
@@ -14,7 +13,7 @@ MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 def _fold(ranks: int, dim: int, cells: int) -> dict:
     command = [*MPIRUN, "-n", str(ranks), sys.executable, "-m", "studies.verify_bratu", "--fold-only",
                "--dim", str(dim), "--cells", str(cells)]
-    done = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=300)
+    done = launch(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout)
 

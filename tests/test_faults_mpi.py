@@ -1,11 +1,10 @@
 """A NaN that only one rank sees: every rank stops together with status 3, none waits forever."""
-import subprocess
 import sys
 import textwrap
 
 import pytest
 
-from conftest import ROOT, run_env
+from conftest import ROOT, launch, run_env
 
 # Rank 1's residual turns NaN from its 40th evaluation on (mid-branch); the other rank's stays finite.
 SCRIPT = textwrap.dedent("""
@@ -34,7 +33,7 @@ SCRIPT = textwrap.dedent("""
 @pytest.mark.mpirun
 def test_nan_on_one_rank_stops_both_with_status_3(tmp_path):
     command = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", SCRIPT, str(tmp_path)]
-    done = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=120)
+    done = launch(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=120)
     assert "rank 0 exit 3" in done.stdout and "rank 1 exit 3" in done.stdout, (done.stdout, done.stderr[-2000:])
     errors = [line for line in done.stderr.splitlines() if line.startswith("granular-bif: error")]
     assert len(errors) == 1 and "stopped at f = " in errors[0]  # rank 0 says where, once

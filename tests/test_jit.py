@@ -141,3 +141,28 @@ def test_other_errors_pass_through():
 
     with pytest.raises(RuntimeError, match="something else"):
         jit.retrying(fails)
+
+
+def test_a_module_loaded_once_is_not_looked_up_in_the_cache_folder_again(monkeypatch):
+    import importlib.machinery
+
+    import numpy as np
+    import ufl
+    from ffcx.codegeneration import jit as ffcx_jit
+    from mpi4py import MPI
+
+    from bifurcation import _compat
+
+    V = _compat.function_space(_compat.interval_mesh(MPI.COMM_SELF, 4, 1.0), ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    first = _compat.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)
+    _compat.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)  # looked up, if the first compiled it
+    finders = []  # FFCx's lookup builds a FileFinder over the cache folder, which lists it
+    monkeypatch.setattr(importlib.machinery, "FileFinder", lambda *args: finders.append(args))
+    again = _compat.compile_form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx)  # a new form, the same signature
+    assert not finders and getattr(ffcx_jit.get_cached_module, "remembers", False)
+    A, B = (_compat.assemble.assemble_matrix(form) for form in (first, again))
+    for matrix in (A, B):
+        matrix.assemble()
+    assert np.array_equal(A.convert("dense").getDenseArray(), B.convert("dense").getDenseArray())
+    assert A.norm() > 0

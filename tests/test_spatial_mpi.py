@@ -1,13 +1,12 @@
 """The spatial problem under MPI: the same spectra and branch points on 1, 2 and 3 ranks."""
 import json
 import math
-import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_env
+from conftest import ROOT, launch, run_env
 
 MPIRUN = ["mpirun", "--allow-run-as-root", "--oversubscribe"]
 
@@ -18,7 +17,7 @@ def _all_branches(ranks: list[int], *args: str) -> list[dict]:
     outputs = []
     for n in ranks:
         command = [*MPIRUN, "-n", str(n), sys.executable, "-m", "bifurcation", "branches", "--json", "--quiet", *args]
-        run = subprocess.run(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
+        run = launch(command, cwd=ROOT, env=run_env(), capture_output=True, text=True, timeout=600)
         assert run.returncode == 0, run.stderr[-2000:]
         outputs.append(json.loads(run.stdout))
     return outputs
