@@ -6,7 +6,10 @@ project calls dolfinx through these functions where the releases spell a feature
 """
 from __future__ import annotations
 
+import contextlib
 import inspect
+import signal
+import threading
 import types
 
 import dolfinx.fem.petsc as _petsc
@@ -17,7 +20,7 @@ from bifurcation.jit import remember_loaded_modules
 __all__ = ["petsc_vector", "function_space", "assemble", "create_matrix", "scatter_forward", "assemble_scalar",
            "apply_lifting", "set_bc", "compile_form", "interval_mesh", "rectangle_mesh", "gmsh_model_to_mesh",
            "interpolation_points", "expression", "xdmf_file", "output_function", "geometry_degree", "owned_size",
-           "blocked_space", "cell_dofs"]
+           "blocked_space", "cell_dofs", "gmsh_session"]
 
 remember_loaded_modules()  # before the first form is compiled
 
@@ -134,6 +137,37 @@ def _equispaced_coordinates(mesh):
             ufl.FiniteElement(sub.family(), sub.cell(), sub.degree(), sub.quadrature_scheme(), variant="equispaced"),
             dim=element.num_sub_elements())
     return mesh
+
+
+@contextlib.contextmanager
+def _signal_handlers_left_alone():
+    """Off the main thread, signal.signal leaves the handler as it is instead of raising ValueError."""
+    if threading.current_thread() is threading.main_thread():
+        yield
+        return
+    original = signal.signal
+    signal.signal = lambda number, handler: signal.getsignal(number)
+    try:
+        yield
+    finally:
+        signal.signal = original
+
+
+@contextlib.contextmanager
+def gmsh_session():
+    """The gmsh module, initialised, and finalised on exit.
+
+    gmsh sets SIGINT's handler (4.8 at its import and in finalize, later releases in initialize
+    and finalize), which Python allows only on the main thread: elsewhere (a pytest-xdist worker
+    whose tests run in a thread, an application's own threads) the import raised ValueError."""
+    with _signal_handlers_left_alone():
+        import gmsh
+
+        gmsh.initialize()
+        try:
+            yield gmsh
+        finally:
+            gmsh.finalize()
 
 
 def interval_mesh(comm, cells: int, length: float):

@@ -181,10 +181,7 @@ def _disk(comm, radius: float, size: float, degree: int, fraction: int = 1):
     """A gmsh disk (fraction 1), its half y >= 0 (2) or its quarter x, y >= 0 (4), built on rank 0
     and distributed; curved (degree-2) cells for P2 fields, so that the boundary does not cap P2's
     convergence rate."""
-    import gmsh
-
-    gmsh.initialize()
-    try:
+    with _compat.gmsh_session() as gmsh:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("disk")
         if comm.rank == 0:
@@ -201,8 +198,6 @@ def _disk(comm, radius: float, size: float, degree: int, fraction: int = 1):
             gmsh.model.mesh.setOrder(degree)
         mesh = _compat.gmsh_model_to_mesh(gmsh.model, comm, 0, gdim=2)[0]
         gmsh.model.remove()
-    finally:
-        gmsh.finalize()
     return mesh
 
 

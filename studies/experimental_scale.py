@@ -44,7 +44,6 @@ import sys
 import time
 from dataclasses import replace
 
-import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -324,7 +323,9 @@ def plot(data: dict):
         solver = main["corrector" if name == "homogeneous" else "switched_corrector"]
         krylov.plot(range(len(its)), its, marker + "-", label=f"{name} branch ({solver}): Newton iterations")
     its = main["homogeneous"]["krylov_iterations"]
-    krylov.plot(range(len(its)), np.array(its) / 50.0, "s:", label="homogeneous branch: Krylov iterations / 50")
+    if any(its):
+        krylov.plot(range(len(its)), its, "s:", label="homogeneous branch: Krylov iterations")
+    krylov.set_yscale("log")  # a stalled point's thousands of Krylov iterations beside a few Newton ones
     krylov.set_xlabel("point")
     krylov.set_ylabel("iterations since the previous point")
     krylov.set_title(f"the correctors on the {main['shape']}")

@@ -161,9 +161,8 @@ def test_owned_sizes_add_up_to_the_global_size(comm):
 
 
 def test_gmsh_disk_to_mesh():
-    gmsh = pytest.importorskip("gmsh", reason="python3-gmsh is not installed")
-    gmsh.initialize()
-    try:
+    pytest.importorskip("gmsh", reason="python3-gmsh is not installed")
+    with _compat.gmsh_session() as gmsh:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("disk")
         disk = gmsh.model.occ.addDisk(0, 0, 0, 1.0, 1.0)
@@ -172,8 +171,28 @@ def test_gmsh_disk_to_mesh():
         gmsh.option.setNumber("Mesh.CharacteristicLengthMax", 0.3)
         gmsh.model.mesh.generate(2)
         domain, cell_tags, facet_tags = _compat.gmsh_model_to_mesh(gmsh.model, MPI.COMM_SELF, 0, 2)
-    finally:
-        gmsh.finalize()
     area = fem.assemble_scalar(_compat.compile_form(fem.Constant(domain, PETSc.ScalarType(1.0)) * ufl.dx(domain=domain)))
     assert area == pytest.approx(np.pi, rel=0.05)
     assert set(np.unique(cell_tags.values)) == {1}
+
+
+def test_a_disk_is_meshed_off_the_main_thread():
+    # gmsh sets SIGINT's handler, which Python allows only on the main thread: pytest-xdist 3.1
+    # (execnet 1.9) sometimes runs a worker's tests in another thread
+    import threading
+
+    from forms.spatial import Domain
+
+    pytest.importorskip("gmsh", reason="python3-gmsh is not installed")
+    built, failures = [], []
+
+    def build():
+        try:
+            built.append(Domain(dim=2, shape="half-disk", length=6.0, cells=6).build(MPI.COMM_SELF))
+        except Exception as error:  # noqa: BLE001 - reported by the assertion below
+            failures.append(error)
+
+    thread = threading.Thread(target=build)
+    thread.start()
+    thread.join()
+    assert not failures and built[0].topology.index_map(2).size_local > 0
