@@ -84,10 +84,11 @@ def _named(source: Path | None, error: BaseException) -> str:
 
 def remember_loaded_modules() -> None:
     """FFCx loads a cached form's module anew at every fem.form: a FileFinder over the whole cache
-    folder, which lists it (some 2000 files after a test suite: 1.6 s of a 26 s test file, 7%).
-    The module of one signature is the same library for the life of the process, so each is
-    looked up once (after this process compiled it, once more). FFCx 0.5 to 0.11 keep that lookup in jit.get_cached_module(module_name,
-    object_names, cache_dir, timeout); a release without it is left as it is."""
+    folder, which lists it (some 2000 files after a test suite: 1.4 s of a 26 s test file). The
+    module of one signature is the same library for the life of the process, so each is looked
+    up once (after this process compiled it, once more). FFCx 0.5 to 0.11 keep that lookup in
+    jit.get_cached_module(module_name, object_names, cache_dir, timeout); a release without it
+    is left as it is."""
     try:
         from ffcx.codegeneration import jit
     except ImportError:

@@ -84,6 +84,7 @@ def launch(command, **kwargs) -> subprocess.CompletedProcess:
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
+    """Under pytest-xdist, each test holds the suite's lock shared (see `launch`)."""
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
     if run is None:
         yield

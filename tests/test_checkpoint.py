@@ -108,11 +108,11 @@ def test_parallel_checkpoint_resumes_on_its_ranks_and_refuses_others(tmp_path):
     args = ["branches", "--length", "40", "--cells", "80", "--f-start", "0.8", "--f-stop", "0.84", "--quiet"]
     mpirun = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2"]
     launch([*mpirun, *_command(*args, "--max-steps", "3", "--out", str(tmp_path))], cwd=ROOT, env=run_env(),
-                   check=True, capture_output=True, timeout=600)
+           check=True, capture_output=True, timeout=600)
     refused = _run(*args, "--resume", str(tmp_path), check=False)
     assert refused.returncode == 2 and "written by 2 MPI rank(s)" in refused.stderr
     done = launch([*mpirun, *_command(*args, "--resume", str(tmp_path), "--json")], cwd=ROOT, env=run_env(),
-                          capture_output=True, text=True, timeout=600)
+                  capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     whole = json.loads(_run(*args, "--json").stdout)
     resumed = json.loads(done.stdout)

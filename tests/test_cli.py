@@ -135,7 +135,7 @@ def test_mpi_starts_with_the_single_node_settings_alone_and_under_mpirun():
     alone = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert alone.returncode == 0 and alone.stdout.split() == ["1"], alone.stderr
     ranks = launch(["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-c", code],
-                           env=env, capture_output=True, text=True, timeout=120)
+                   env=env, capture_output=True, text=True, timeout=120)
     assert ranks.returncode == 0 and ranks.stdout.split() == ["2"], ranks.stderr
 
 
