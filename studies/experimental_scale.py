@@ -230,7 +230,8 @@ def _write_state(model, state, path) -> None:
 
 
 def _branch_record(branch) -> dict:
-    return {"f": branch.values("f").tolist(), "p": branch.values("p").tolist(), "newton_iterations": [p.newton_iterations for p in branch.points],
+    return {"f": branch.values("f").tolist(), "p": branch.values("p").tolist(),
+            "newton_iterations": [p.newton_iterations for p in branch.points],
             "krylov_iterations": [p.krylov_iterations for p in branch.points],
             "newton_reason": [p.newton_reason for p in branch.points],
             "newton_residual": [p.newton_residual for p in branch.points],
